@@ -1,0 +1,119 @@
+"""Eager validation of user input.
+
+Every check names the field, the offending value and what is allowed, and raises
+``ValueError`` (or ``TypeError``) *before* anything is traced. Inside a trace (a constructor
+called under ``jit`` during a fit) the same condition becomes an ``eqx.error_if`` so that a bad
+value is still reported by name when the computation runs.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+def _is_traced(x) -> bool:
+    return isinstance(x, jax.core.Tracer)
+
+
+def _show(x) -> str:
+    a = np.asarray(x)
+    if a.size <= 6:
+        return np.array2string(a, precision=6) if a.ndim else repr(a.item())
+    return f"array of shape {a.shape}"
+
+
+def _first_bad(x, bad) -> str:
+    a = np.asarray(x)
+    b = np.asarray(bad)
+    if a.ndim == 0:
+        return repr(a.item())
+    idx = tuple(int(i) for i in np.argwhere(b)[0])
+    return f"{a[idx]!r} at index {idx}" if a.size > 6 else _show(a)
+
+
+def as_float_array(name: str, x, *, ndim: int | tuple[int, ...] | None = None):
+    """Convert ``x`` to a floating jax array (default float dtype); check dimensionality."""
+    if isinstance(x, (str, bytes)):
+        raise TypeError(f"{name} must be a number or an array of numbers, got {x!r}.")
+    if not _is_traced(x):
+        try:
+            a = np.asarray(x)
+        except Exception as e:  # pragma: no cover - exotic inputs
+            raise TypeError(f"{name} must be numeric, got {type(x).__name__}.") from e
+        if a.dtype == object or not (np.issubdtype(a.dtype, np.number) or a.dtype == bool):
+            raise TypeError(f"{name} must be numeric, got {x!r}.")
+    arr = jnp.asarray(x)
+    if not jnp.issubdtype(arr.dtype, jnp.floating):
+        arr = arr.astype(jnp.result_type(float))
+    if ndim is not None:
+        allowed = (ndim,) if isinstance(ndim, int) else ndim
+        if arr.ndim not in allowed:
+            raise ValueError(
+                f"{name} must be {' or '.join(f'{d}-D' for d in allowed)}, "
+                f"got shape {tuple(arr.shape)}."
+            )
+    return arr
+
+
+def _check(name: str, x, bad, allowed: str):
+    if _is_traced(x) or _is_traced(bad):
+        return eqx.error_if(x, bad, f"{name} is outside the allowed range: {allowed}.")
+    b = np.asarray(bad)
+    if b.any():
+        raise ValueError(f"{name}={_first_bad(x, b)} is not allowed: {allowed}.")
+    return x
+
+
+def check_finite(name: str, x):
+    return _check(name, x, ~jnp.isfinite(x), "values must be finite (no NaN or inf)")
+
+
+def check_nonnegative(name: str, x):
+    x = check_finite(name, x)
+    return _check(name, x, x < 0, "must be >= 0")
+
+
+def check_positive(name: str, x):
+    x = check_finite(name, x)
+    return _check(name, x, x <= 0, "must be > 0")
+
+
+def check_open_range(name: str, x, lo: float, hi: float):
+    x = check_finite(name, x)
+    return _check(name, x, (x <= lo) | (x >= hi), f"must lie in the open interval ({lo}, {hi})")
+
+
+def check_closed_range(name: str, x, lo: float, hi: float):
+    x = check_finite(name, x)
+    return _check(name, x, (x < lo) | (x > hi), f"must lie in the closed interval [{lo}, {hi}]")
+
+
+def check_half_open_range(name: str, x, lo: float, hi: float):
+    x = check_finite(name, x)
+    return _check(name, x, (x < lo) | (x >= hi), f"must lie in [{lo}, {hi})")
+
+
+def check_bounds(name: str, bounds):
+    """Axis-aligned box ``[[xlo, ylo, zlo], [xhi, yhi, zhi]]`` with lo < hi on every axis."""
+    b = as_float_array(name, bounds)
+    if b.shape != (2, 3):
+        raise ValueError(f"{name} must have shape (2, 3) as [[xlo, ylo, zlo], [xhi, yhi, zhi]], "
+                         f"got shape {tuple(b.shape)}.")
+    b = check_finite(name, b)
+    if not _is_traced(b):
+        lo, hi = np.asarray(b[0]), np.asarray(b[1])
+        if np.any(lo >= hi):
+            axis = "xyz"[int(np.argmax(lo >= hi))]
+            raise ValueError(
+                f"{name} is inverted or empty along {axis}: lo={_show(lo)}, hi={_show(hi)}; "
+                f"allowed: lo < hi on every axis."
+            )
+    return b
+
+
+def check_wavelengths(name: str, wavelength_nm):
+    w = as_float_array(name, wavelength_nm, ndim=(0, 1))
+    return check_positive(name, w)

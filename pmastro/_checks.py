@@ -31,7 +31,7 @@ def _first_bad(x, bad) -> str:
     if a.ndim == 0:
         return repr(a.item())
     idx = tuple(int(i) for i in np.argwhere(b)[0])
-    return f"{a[idx]!r} at index {idx}" if a.size > 6 else _show(a)
+    return f"{a[idx].item()!r} at index {idx}" if a.size > 6 else _show(a)
 
 
 def as_float_array(name: str, x, *, ndim: int | tuple[int, ...] | None = None):

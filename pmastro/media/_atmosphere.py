@@ -83,6 +83,9 @@ class ExponentialAtmosphere(AbstractDensityMedium):
         d = self.surface_densities * jnp.exp(-jnp.clip(h, 0.0, None) / self.scale_heights)
         return jnp.where(inside, d, 0.0)
 
+    def piece_length(self):
+        return jnp.max(self.scale_heights)
+
     def density_range(self, origin, direction, t0, t1):
         rmin, rmax = radius_range(origin - self.center, direction, t0, t1)
         hmin = jnp.clip(rmin - self.planet_radius, 0.0, None)

@@ -166,11 +166,21 @@ class AbstractDensityMedium(AbstractMedium):
             if s.emits
         )
 
+    def piece_length(self):
+        """Length of the majorant pieces along a ray (None: one piece per segment).
+
+        Analytic fields return a length over which their density changes by a moderate factor,
+        so that per-piece bounds from :meth:`density_range` are tight."""
+        return None
+
     def majorant_at(self, origin, direction, t, t_end):
-        dmax, dmin = self.density_range(origin, direction, t, t_end)
+        ell = self.piece_length()
+        t_next = t_end if ell is None else jnp.minimum(t + ell, t_end)
+        t_next = jnp.maximum(t_next, t)
+        dmax, dmin = self.density_range(origin, direction, t, t_next)
         xs = self._xs()
         return (jnp.sum(dmax[:, None] * xs, axis=0), jnp.sum(dmin[:, None] * xs, axis=0),
-                jnp.maximum(t_end, t))
+                t_next)
 
 
 def inside_box(x, box):

@@ -81,6 +81,9 @@ class SphericalShell(AbstractDensityMedium):
         inside = inside_box(x, self.box)
         return jnp.where(inside, d, 0.0) * jnp.ones((len(self.species),), x.dtype)
 
+    def piece_length(self):
+        return 2.0 * self.width
+
     def density_range(self, origin, direction, t0, t1):
         rmin, rmax = radius_range(origin - self.center, direction, t0, t1)
         hi, lo = gaussian_profile_range(rmin, rmax, self.radius, self.width)
@@ -133,6 +136,9 @@ class EllipsoidalShell(AbstractDensityMedium):
         d = self.peak * jnp.exp(-0.5 * ((rho - 1.0) / self.width) ** 2)
         inside = inside_box(x, self.box)
         return jnp.where(inside, d, 0.0) * jnp.ones((len(self.species),), x.dtype)
+
+    def piece_length(self):
+        return 2.0 * self.width * jnp.min(self.semi_axes)
 
     def density_range(self, origin, direction, t0, t1):
         p = self._to_unit(origin - self.center)
@@ -200,6 +206,9 @@ class BipolarNebula(AbstractDensityMedium):
         d = self.peak * jnp.exp(-0.5 * ((r - big_r) / self.width) ** 2)
         inside = inside_box(x, self.box)
         return jnp.where(inside, d, 0.0) * jnp.ones((len(self.species),), x.dtype)
+
+    def piece_length(self):
+        return 2.0 * self.width
 
     def density_range(self, origin, direction, t0, t1):
         rmin, rmax = radius_range(origin - self.center, direction, t0, t1)

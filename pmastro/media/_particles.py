@@ -78,6 +78,10 @@ class Particles(AbstractDensityMedium):
         b2 = jnp.sum(perp**2, axis=1)
         return tc, b2
 
+    def piece_length(self):
+        # each piece's bound costs one pass over the kernels, like a lookup
+        return 2.0 * jnp.median(self.widths)
+
     def density_range(self, origin, direction, t0, t1):
         tc, b2 = self._along(origin, direction)
         s2 = self.widths**2

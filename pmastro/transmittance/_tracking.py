@@ -50,8 +50,11 @@ def _piece(medium, origin, direction, t, t1, mode, channel, fixed=None):
     maj = maj * jnp.ones((n,), origin.dtype)
     mino = jnp.minimum(mino * jnp.ones((n,), origin.dtype), maj)
     if mode == "residual":
-        ctrl = 0.5 * (maj + mino)
-        mu = jnp.max(0.5 * (maj - mino))
+        # control = minorant: the residual is >= 0, so every weight factor lies in [0, 1]
+        # (a midpoint control gives factors in [0, 2], whose product's variance grows like
+        # exp(mu_r L / 3): measured 80x worse on the nebula-shell grid)
+        ctrl = mino
+        mu = jnp.max(maj - mino)
     elif mode == "freeflight":
         ctrl = jnp.zeros_like(maj)
         mu = maj[channel]
@@ -189,10 +192,9 @@ class ResidualRatioTracking(_Tracker):
     """Residual ratio tracking (Novak, Selle & Jarosz 2014, "Residual ratio tracking for
     estimating attenuation in participating media", ACM TOG 33(6)).
 
-    Per majorant piece the control extinction is the midpoint of the medium's bounds,
-    ``sigma_c = (majorant + minorant)/2``; its optical depth is integrated analytically and
-    ratio tracking estimates the residual with majorant ``(majorant - minorant)/2``. Homogeneous
-    pieces cost no lookups at all.
+    Per majorant piece the control extinction is the medium's minorant there; its optical depth
+    is integrated analytically and ratio tracking estimates the residual ``sigma_t - minorant``
+    with majorant ``majorant - minorant``. Homogeneous pieces cost no lookups at all.
     """
 
     _mode = "residual"

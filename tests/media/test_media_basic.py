@@ -2,11 +2,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import X64  # noqa: E402
 
 from pmastro import media, phase
 from pmastro.transmittance import Exact, GaussLegendre, RayMarching
-
-from conftest import X64  # noqa: E402
 
 RTOL = 1e-10 if X64 else 1e-4
 
@@ -38,7 +37,7 @@ def test_grid_majorant_bounds_density_along_rays():
     rng = np.random.default_rng(1)
     d = rng.random((16, 16, 16)) ** 4
     g = media.Grid(d, [[-1, -1, -1], [1, 1, 1]], sigma_t=3.0, majorant_block=4)
-    for k in range(20):
+    for _ in range(20):
         o = jnp.asarray(rng.normal(size=3) * 3)
         di = -o + jnp.asarray(rng.normal(size=3) * 0.5)
         di = di / jnp.linalg.norm(di)
@@ -49,7 +48,7 @@ def test_grid_majorant_bounds_density_along_rays():
             maj, mino, tn = g.majorant_at(o, di, t, t1)
             assert float(tn) > float(t)
             ts = jnp.linspace(t, jnp.minimum(tn, t1), 50)
-            sig = jax.vmap(lambda s: g.sigma_t(o + s * di))(ts)[:, 0]
+            sig = jax.vmap(lambda s, o=o, di=di: g.sigma_t(o + s * di))(ts)[:, 0]
             assert np.all(np.asarray(sig) <= float(maj[0]) * (1 + 1e-6) + 1e-12)
             assert np.all(np.asarray(sig) >= float(mino[0]) * (1 - 1e-6) - 1e-12)
             t = tn
@@ -88,9 +87,10 @@ def test_analytic_majorant_bounds(medium):
             di = -o + jnp.asarray(rng.normal(size=3) * 0.3)
         di = di / jnp.linalg.norm(di)
         t0, t1 = medium.segment(o, di, 1e9)
-        maj, mino, _ = medium.majorant_at(o, di, t0, t1)
-        ts = jnp.linspace(t0, t1, 400)
-        sig = jax.vmap(lambda s: medium.sigma_t(o + s * di))(ts)
+        maj, mino, tn = medium.majorant_at(o, di, t0, t1)
+        assert float(t0) < float(tn) <= float(t1) or float(t1) == float(t0)
+        ts = jnp.linspace(t0, tn, 400)
+        sig = jax.vmap(lambda s, o=o, di=di: medium.sigma_t(o + s * di))(ts)
         assert np.all(np.asarray(sig) <= np.asarray(maj) * (1 + 1e-6) + 1e-300)
         assert np.all(np.asarray(sig) >= np.asarray(mino) * (1 - 1e-6) - 1e-300)
 

@@ -5,6 +5,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import X64  # noqa: E402
 from jax.test_util import check_grads
 
 from pmastro import media, phase
@@ -17,8 +18,6 @@ from pmastro.transmittance import (
     ResidualRatioTracking,
     sample_free_flight,
 )
-
-from conftest import X64  # noqa: E402
 
 N_MC = 20000  # >= 1e4 samples per unbiasedness check
 K_SIGMA = 4.0  # mean within 4 standard errors: two-sided false-alarm rate 6e-5 per check
@@ -225,7 +224,7 @@ def test_spectral_tracking_per_wavelength():
     o, d = jnp.array([-1.0, 0.0, 0.0]), jnp.array([1.0, 0.0, 0.0])
     keys = jax.random.split(jax.random.key(2), N_MC)
     for est in [DeltaTracking(), RatioTracking()]:
-        T = np.asarray(jax.vmap(lambda k: est(h, o, d, 10.0, k))(keys).T)
+        T = np.asarray(jax.vmap(lambda k, est=est: est(h, o, d, 10.0, k))(keys).T)
         ref = np.exp(-np.array([0.2, 0.6, 1.2]))
         se = T.std(axis=0, ddof=1) / np.sqrt(N_MC) + 1e-12
         assert np.all(np.abs(T.mean(axis=0) - ref) < K_SIGMA * se)

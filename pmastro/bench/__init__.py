@@ -1,0 +1,1 @@
+"""Speed-against-error benchmarks (``pmastro bench ...``). Not imported by the core."""

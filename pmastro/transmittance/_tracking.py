@@ -65,12 +65,12 @@ def _piece(medium, origin, direction, t, t1, mode, channel, fixed=None):
 
 
 def track(medium, origin, direction, t_max, key, *, mode: str, max_events: int, loop: str,
-          channel: int = 0, majorant=None):
+          channel: int = 0, majorant=None, seed=None):
     """Run one tracking walk; returns the final state (see the estimators for its meaning)."""
     dtype = origin.dtype
     t_max = jnp.asarray(t_max, dtype)
     t0, t1 = medium.segment(origin, direction, t_max)
-    seed = seed_from_key(key)
+    seed = seed_from_key(key) if seed is None else seed
     n = medium.n_wavelengths
     fixed = None if majorant is None else jnp.asarray(majorant, dtype)
     end0, mu0, ctrl0 = _piece(medium, origin, direction, t0, t1, mode, channel, fixed)

@@ -1,0 +1,163 @@
+"""Cameras: pixel (row, column, sub-pixel offset) -> ray.
+
+Convention (as shared/reference/mitsuba/README.md): image ``[row, col]`` with row 0 at the top;
+film coordinates ``u = (col + a)/W``, ``v = (row + b)/H`` with ``(a, b)`` in ``[0, 1)^2``; for a
+camera on +z looking at the origin with +y up, image right is +x and image top is +y. A pixel's
+value is the average radiance over its footprint: renderers draw ``(a, b)`` per sample.
+"""
+
+from __future__ import annotations
+
+import abc
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+
+from ._checks import as_float_array, check_finite, check_open_range, check_positive
+
+
+def _vec3(name, v):
+    a = check_finite(name, as_float_array(name, v, ndim=1))
+    if a.shape != (3,):
+        raise ValueError(f"{name} must have 3 components, got shape {tuple(a.shape)}.")
+    return a
+
+
+def _size(name, n):
+    if not isinstance(n, (int, np.integer)) or n < 1:
+        raise ValueError(f"{name}={n!r} must be an integer >= 1.")
+    return int(n)
+
+
+def look_at_frame(owner, origin, target, up):
+    """Unit vectors (right, true_up, forward) of a camera at ``origin`` looking at ``target``."""
+    f = np.asarray(target, float) - np.asarray(origin, float)
+    if np.linalg.norm(f) == 0:
+        raise ValueError(f"{owner}: target equals origin {list(np.asarray(origin))}.")
+    f = f / np.linalg.norm(f)
+    u = np.asarray(up, float)
+    r = np.cross(f, u)
+    if np.linalg.norm(r) < 1e-9:
+        raise ValueError(f"{owner}.up={list(u)} is parallel to the viewing direction.")
+    r = r / np.linalg.norm(r)
+    u = np.cross(r, f)
+    return r, u, f
+
+
+class AbstractCamera(eqx.Module):
+    width: eqx.AbstractVar[int]
+    height: eqx.AbstractVar[int]
+
+    @abc.abstractmethod
+    def ray(self, u, v):
+        """Ray for film coordinates (u, v) in [0, 1): ``(origin, direction, valid)``."""
+
+    def pixel_ray(self, row, col, a, b):
+        u = (col + a) / self.width
+        v = (row + b) / self.height
+        return self.ray(u, v)
+
+
+class Perspective(AbstractCamera):
+    """Pinhole camera; ``fov_deg`` is the horizontal field of view (vertical follows the
+    aspect ratio)."""
+
+    origin: jnp.ndarray
+    right: jnp.ndarray
+    up: jnp.ndarray
+    forward: jnp.ndarray
+    tan_half: jnp.ndarray
+    width: int = eqx.field(static=True)
+    height: int = eqx.field(static=True)
+
+    def __init__(self, origin, target, up=(0.0, 1.0, 0.0), fov_deg=30.0, width=128, height=128):
+        self.origin = _vec3("Perspective.origin", origin)
+        _vec3("Perspective.target", target)
+        _vec3("Perspective.up", up)
+        fov = check_open_range("Perspective.fov_deg", as_float_array("Perspective.fov_deg",
+                                                                   fov_deg, ndim=0), 0.0, 180.0)
+        r, u, f = look_at_frame("Perspective", origin, target, up)
+        self.right, self.up, self.forward = (jnp.asarray(x) for x in (r, u, f))
+        self.tan_half = jnp.tan(jnp.radians(fov) / 2)
+        self.width = _size("Perspective.width", width)
+        self.height = _size("Perspective.height", height)
+
+    def ray(self, u, v):
+        aspect = self.height / self.width
+        x = (2 * u - 1) * self.tan_half
+        y = (1 - 2 * v) * self.tan_half * aspect
+        d = x * self.right + y * self.up + self.forward
+        return self.origin, d / jnp.linalg.norm(d), jnp.array(True)
+
+
+class Orthographic(AbstractCamera):
+    """Parallel rays along ``target - origin``; the film is ``extent`` wide (world units) and
+    centred on ``origin`` (astronomical images, nadir satellite views)."""
+
+    origin: jnp.ndarray
+    right: jnp.ndarray
+    up: jnp.ndarray
+    forward: jnp.ndarray
+    extent: jnp.ndarray
+    width: int = eqx.field(static=True)
+    height: int = eqx.field(static=True)
+
+    def __init__(self, origin, target, up=(0.0, 1.0, 0.0), extent=2.0, width=128, height=128):
+        self.origin = _vec3("Orthographic.origin", origin)
+        self.extent = check_positive("Orthographic.extent",
+                                     as_float_array("Orthographic.extent", extent, ndim=0))
+        r, u, f = look_at_frame("Orthographic", origin, target, up)
+        self.right, self.up, self.forward = (jnp.asarray(x) for x in (r, u, f))
+        self.width = _size("Orthographic.width", width)
+        self.height = _size("Orthographic.height", height)
+
+    def ray(self, u, v):
+        half_w = 0.5 * self.extent
+        half_h = half_w * self.height / self.width
+        o = self.origin + (2 * u - 1) * half_w * self.right + (1 - 2 * v) * half_h * self.up
+        return o, self.forward, jnp.array(True)
+
+
+class Fisheye(AbstractCamera):
+    """Equidistant fisheye (all-sky): the angle from ``zenith`` grows linearly with the distance
+    from the image centre, reaching ``fov_deg/2`` on the inscribed circle. Looking up from the
+    ground with ``north`` toward the image top, east is to the image **left** (sky charts).
+    Pixels outside the circle are invalid (value 0)."""
+
+    origin: jnp.ndarray
+    zenith: jnp.ndarray
+    north: jnp.ndarray
+    east: jnp.ndarray
+    half_fov: jnp.ndarray
+    width: int = eqx.field(static=True)
+    height: int = eqx.field(static=True)
+
+    def __init__(self, origin, zenith=(0.0, 0.0, 1.0), north=(0.0, 1.0, 0.0), fov_deg=180.0,
+                 width=128, height=128):
+        self.origin = _vec3("Fisheye.origin", origin)
+        z = np.asarray(_vec3("Fisheye.zenith", zenith), float)
+        z = z / np.linalg.norm(z)
+        n = np.asarray(_vec3("Fisheye.north", north), float)
+        n = n - np.dot(n, z) * z
+        if np.linalg.norm(n) < 1e-9:
+            raise ValueError("Fisheye.north must not be parallel to zenith.")
+        n = n / np.linalg.norm(n)
+        self.zenith, self.north = jnp.asarray(z), jnp.asarray(n)
+        self.east = jnp.asarray(np.cross(n, z))
+        fov = check_open_range("Fisheye.fov_deg", as_float_array("Fisheye.fov_deg", fov_deg,
+                                                                 ndim=0), 0.0, 360.0 + 1e-9)
+        self.half_fov = jnp.radians(fov) / 2
+        self.width = _size("Fisheye.width", width)
+        self.height = _size("Fisheye.height", height)
+
+    def ray(self, u, v):
+        x = 2 * u - 1  # image right
+        y = (1 - 2 * v) * self.height / self.width  # image up
+        r = jnp.sqrt(x * x + y * y)
+        theta = r * self.half_fov
+        phi = jnp.arctan2(y, x)
+        # image right = west = -east, image up = north
+        d = (jnp.sin(theta) * (jnp.cos(phi) * (-self.east) + jnp.sin(phi) * self.north)
+             + jnp.cos(theta) * self.zenith)
+        return self.origin, d, r <= 1.0

@@ -1,0 +1,7 @@
+"""Integrators: emission-absorption, single scattering, volumetric path tracing."""
+
+from ._base import AbstractIntegrator as AbstractIntegrator
+from ._deterministic import EmissionAbsorption as EmissionAbsorption
+from ._deterministic import SingleScattering as SingleScattering
+from ._path import PathTracer as PathTracer
+from ._path import SingleScatteringMC as SingleScatteringMC

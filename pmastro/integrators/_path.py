@@ -1,0 +1,249 @@
+"""Volumetric path tracing: null-collision free flights, next-event estimation with
+ratio-tracked shadow rays, Russian roulette, a bounce cap; spectral throughout."""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .._rng import _pcg, seed_from_key, uniform
+from ..geometry import direction_from_cos, orthonormal_basis
+from ..transmittance._tracking import track
+from ._base import AbstractIntegrator, surface_distance
+
+_BIG = 1e30
+
+
+class _P(NamedTuple):
+    x: jnp.ndarray
+    d: jnp.ndarray
+    w: jnp.ndarray
+    L: jnp.ndarray
+    depth: jnp.ndarray
+    t: jnp.ndarray
+    t_end: jnp.ndarray
+    piece_end: jnp.ndarray
+    mu: jnp.ndarray
+    hits_surface: jnp.ndarray
+    new_segment: jnp.ndarray
+    alive: jnp.ndarray
+    i: jnp.ndarray
+
+
+class PathTracer(AbstractIntegrator):
+    """Unbiased volumetric path tracer (for a finite ``max_bounces``: unbiased for paths of at
+    most that many scattering vertices).
+
+    Free flights: null-collision tracking against the medium's piecewise majorant (max over
+    wavelengths); at a tentative collision the event (real scattering or null) is chosen with
+    probabilities proportional to the wavelength-averaged throughput-weighted coefficients and
+    every wavelength's weight is corrected by the ratio (spectral tracking, Kutz et al. 2017,
+    "Spectral and decomposition tracking for rendering heterogeneous volumes", ACM TOG 36(4));
+    absorption is carried in the weights (sigma_s + sigma_n < majorant). Emission is collected
+    at every tentative collision (``w * emission / majorant``). Next-event estimation to every
+    point/directional light at each real scattering vertex and surface hit, with ratio-tracked
+    shadow rays; the environment light is reached by escaping paths. Russian roulette from
+    ``rr_depth`` on. ``max_bounces = 1`` is single scattering (Mitsuba's max_depth = 2).
+    """
+
+    max_bounces: int = eqx.field(static=True)
+    rr_depth: int = eqx.field(static=True)
+    max_events: int = eqx.field(static=True)
+    shadow_max_events: int = eqx.field(static=True)
+    deterministic = False
+
+    def __init__(self, max_bounces: int = 64, *, rr_depth: int = 5, max_events: int = 4096,
+                 shadow_max_events: int = 1024):
+        for name, v in (("max_bounces", max_bounces), ("rr_depth", rr_depth),
+                        ("max_events", max_events), ("shadow_max_events", shadow_max_events)):
+            if not isinstance(v, (int, np.integer)) or v < 1:
+                raise ValueError(f"PathTracer.{name}={v!r} must be an integer >= 1.")
+        self.max_bounces = int(max_bounces)
+        self.rr_depth = int(rr_depth)
+        self.max_events = int(max_events)
+        self.shadow_max_events = int(shadow_max_events)
+
+    def check(self, scene):
+        if scene.medium is None and scene.surface is None:
+            raise TypeError("PathTracer needs a medium or a surface in the scene.")
+
+    def _shadow(self, scene, x, wi, dist, seed):
+        n = scene.n_wavelengths
+        T = jnp.ones((n,), x.dtype)
+        if scene.medium is not None:
+            s = track(scene.medium, x, wi, jnp.minimum(dist, _BIG), None, mode="ratio",
+                      max_events=self.shadow_max_events, loop="while", seed=seed)
+            T = scene.spectrum(s.w)
+        if scene.surface is not None:
+            vis = scene.surface.intersect(x + 1e-6 * wi, wi) >= dist
+            T = jnp.where(vis, T, 0.0)
+        return T
+
+    def _nee_medium(self, scene, x, d, w, seed):
+        ph = scene.medium.phase_at(x)
+        L = jnp.zeros((scene.n_wavelengths,), x.dtype)
+        for k, light in enumerate(scene.delta_lights):
+            wi, Li, dist = light.sample(x, None)
+            T = self._shadow(scene, x, wi, dist, _pcg(seed ^ jnp.uint32(0x9E3779B9 * (k + 1))))
+            p = scene.spectrum(jnp.asarray(ph.eval(jnp.dot(wi, d))))
+            L = L + w * p * scene.spectrum(Li) * T
+        return L
+
+    def _nee_surface(self, scene, x, w, seed):
+        surf = scene.surface
+        nrm = surf.normal(x)
+        alb = scene.spectrum(surf.albedo_at(x))
+        L = jnp.zeros((scene.n_wavelengths,), x.dtype)
+        for k, light in enumerate(scene.delta_lights):
+            wi, Li, dist = light.sample(x, None)
+            cos = jnp.maximum(jnp.dot(nrm, wi), 0.0)
+            T = self._shadow(scene, x + 1e-6 * nrm, wi, dist,
+                             _pcg(seed ^ jnp.uint32(0x85EBCA6B * (k + 1))))
+            L = L + w * alb / jnp.pi * cos * scene.spectrum(Li) * T
+        return L
+
+    def radiance(self, scene, origin, direction, key, prepared):
+        dtype = origin.dtype
+        n = scene.n_wavelengths
+        seed = seed_from_key(key)
+        medium = scene.medium
+        env = scene.environment
+
+        def u(s, k):
+            return uniform(seed, s.i * jnp.uint32(8) + jnp.uint32(k), dtype)
+
+        def start_segment(s: _P) -> _P:
+            t_surf = surface_distance(scene, s.x, s.d)
+            if medium is None:
+                t0 = t1 = jnp.minimum(t_surf, _BIG)
+                t0 = jnp.zeros((), dtype)
+                t1 = jnp.zeros((), dtype)
+                end, mu = t1, jnp.zeros((), dtype)
+            else:
+                t0, t1 = medium.segment(s.x, s.d, jnp.minimum(t_surf, _BIG))
+                maj, _, tn = medium.majorant_at(s.x, s.d, t0, t1)
+                end = jnp.minimum(tn, t1)
+                mu = jnp.max(scene.spectrum(maj))
+            # past the medium the ray goes on to the surface (or escapes)
+            return s._replace(t=t0, t_end=t1, piece_end=end, mu=jax.lax.stop_gradient(mu),
+                              hits_surface=jnp.isfinite(t_surf) & (t_surf >= t1),
+                              new_segment=jnp.array(False))
+
+        def finish_segment(s: _P, t_surf_hit):
+            """The flight left the medium: hit the surface or escape."""
+            L = s.L
+            if env is not None:
+                L = L + jnp.where(s.hits_surface, 0.0, s.w * scene.spectrum(env.radiance))
+            alive = jnp.array(False)
+            x, d, w, depth = s.x, s.d, s.w, s.depth
+            if scene.surface is not None:
+                t_s = surface_distance(scene, s.x, s.d)
+                xh = s.x + t_s * s.d
+                hit = s.hits_surface & jnp.isfinite(t_s)
+                Ls = self._nee_surface(scene, xh, s.w, _pcg(seed ^ (s.i * jnp.uint32(3))))
+                L = L + jnp.where(hit, Ls, 0.0)
+                # cosine-weighted bounce: weight *= albedo
+                nrm = scene.surface.normal(xh)
+                cu = jnp.sqrt(u(s, 5))
+                new_d = direction_from_cos(nrm, cu, 2 * jnp.pi * u(s, 6))
+                alb = scene.spectrum(scene.surface.albedo_at(xh))
+                can = hit & (s.depth + 1 < self.max_bounces)
+                alive = can
+                x = jnp.where(can, xh + 1e-6 * nrm, x)
+                d = jnp.where(can, new_d, d)
+                w = jnp.where(can, w * alb, w)
+                depth = jnp.where(hit, depth + 1, depth)
+            return s._replace(L=L, alive=alive, x=x, d=d, w=w, depth=depth,
+                              new_segment=jnp.array(True))
+
+        def body(s: _P) -> _P:
+            s = jax.lax.cond(s.new_segment, start_segment, lambda q: q, s) if False else \
+                jax.tree_util.tree_map(lambda a, b: jnp.where(s.new_segment, a, b),
+                                       start_segment(s), s)
+            has_mu = s.mu > 0
+            dt = -jnp.log(u(s, 0)) / jnp.where(has_mu, s.mu, 1.0)
+            t_c = jnp.where(has_mu, s.t + dt, jnp.inf)
+            crosses = t_c >= s.piece_end
+            seg_done = crosses & (s.piece_end >= s.t_end)
+            # -- crossing a majorant piece inside the segment
+            if medium is not None:
+                maj, _, tn = medium.majorant_at(s.x, s.d, s.piece_end, s.t_end)
+                mu_n = jax.lax.stop_gradient(jnp.max(scene.spectrum(maj)))
+                end_n = jnp.minimum(tn, s.t_end)
+            else:
+                mu_n, end_n = s.mu, s.piece_end
+            crossed = s._replace(t=s.piece_end, piece_end=end_n, mu=mu_n)
+            # -- tentative collision
+            xc = s.x + jnp.where(crosses, s.t, t_c) * s.d
+            if medium is not None:
+                sig_t = scene.spectrum(medium.sigma_t(xc))
+                sig_s = (scene.spectrum(medium.sigma_s(xc)) if medium.scatters
+                         else jnp.zeros((n,), dtype))
+                mu_safe = jnp.where(has_mu, s.mu, 1.0)
+                sig_n = jnp.maximum(s.mu - sig_t, 0.0)
+                c_s = jnp.mean(jnp.abs(s.w) * sig_s)
+                c_n = jnp.mean(jnp.abs(s.w) * sig_n)
+                tot = c_s + c_n
+                p_s = jnp.where(tot > 0, c_s / jnp.where(tot > 0, tot, 1.0), 0.0)
+                scatter = u(s, 1) < p_s
+                L_em = s.L
+                if medium.emits:
+                    L_em = L_em + s.w * scene.spectrum(medium.emission(xc)) / mu_safe
+                w_s = s.w * sig_s / (mu_safe * jnp.where(p_s > 0, p_s, 1.0))
+                w_n = s.w * sig_n / (mu_safe * jnp.where(p_s < 1, 1.0 - p_s, 1.0))
+                dead = tot <= 0  # nothing can happen: absorbed for sure
+                # null event: keep flying
+                nulled = s._replace(t=t_c, w=w_n, L=L_em, alive=~dead)
+                # real scattering: NEE, then a new direction
+                depth = s.depth + 1
+                Lnee = (self._nee_medium(scene, xc, s.d, w_s, _pcg(seed ^ s.i))
+                        if medium.scatters else jnp.zeros((n,), dtype))
+                ph = medium.phase_at(xc) if medium.scatters else None
+                if ph is not None:
+                    mu_cos = ph.sample_cos_theta(u(s, 2))
+                    new_d = direction_from_cos(s.d, mu_cos, 2 * jnp.pi * u(s, 3))
+                    ratio = scene.spectrum(jnp.asarray(ph.eval(mu_cos))) / ph.pdf(mu_cos)
+                    w_new = w_s * ratio
+                else:
+                    new_d, w_new = s.d, w_s
+                go_on = depth < self.max_bounces
+                # Russian roulette
+                q = jnp.clip(jnp.max(jnp.abs(w_new)), 0.05, 0.95)
+                rr = depth >= self.rr_depth
+                survive = jnp.where(rr, u(s, 4) < q, True)
+                w_new = jnp.where(rr, w_new / q, w_new)
+                scattered = s._replace(
+                    x=xc, d=new_d, w=w_new, L=L_em + Lnee, depth=depth,
+                    alive=go_on & survive & ~dead, new_segment=jnp.array(True))
+                collided = jax.tree_util.tree_map(
+                    lambda a, b: jnp.where(scatter, a, b), scattered, nulled)
+            else:
+                collided = s
+            finished = finish_segment(s, None)
+            out = jax.tree_util.tree_map(
+                lambda f, c, k: jnp.where(seg_done, f, jnp.where(crosses, c, k)),
+                finished, crossed, collided)
+            return out._replace(i=s.i + jnp.uint32(1))
+
+        init = _P(x=origin, d=direction, w=jnp.ones((n,), dtype), L=jnp.zeros((n,), dtype),
+                  depth=jnp.int32(0), t=jnp.zeros((), dtype), t_end=jnp.zeros((), dtype),
+                  piece_end=jnp.zeros((), dtype), mu=jnp.zeros((), dtype),
+                  hits_surface=jnp.array(False), new_segment=jnp.array(True),
+                  alive=jnp.array(True), i=jnp.uint32(0))
+        out = jax.lax.while_loop(lambda s: s.alive & (s.i < self.max_events), body, init)
+        return out.L
+
+
+class SingleScatteringMC(PathTracer):
+    """Monte Carlo single scattering: the path tracer with one scattering vertex."""
+
+    def __init__(self, *, max_events: int = 4096, shadow_max_events: int = 1024):
+        super().__init__(1, rr_depth=10**6, max_events=max_events,
+                         shadow_max_events=shadow_max_events)
+
+
+_ = orthonormal_basis

@@ -1,0 +1,12 @@
+"""Plane-parallel multiple scattering: discrete ordinates in JAX, with atmospheric-correction terms.
+
+See :func:`solve` (one column; vmap over wavelengths and geometries), :class:`Layers`,
+:class:`Solution`, and :mod:`pmastro.planeparallel._atmosphere` for Rayleigh + aerosol models.
+"""
+
+from ._api import Layers as Layers
+from ._api import Solution as Solution
+from ._api import layers_from_components as layers_from_components
+from ._api import solve as solve
+
+__all__ = ["Layers", "Solution", "solve", "layers_from_components"]

@@ -1,54 +1,46 @@
-"""The ``pmastro`` command."""
+"""The ``pmastro`` command: ``pmastro SUBCOMMAND [ARGS]``."""
 
 from __future__ import annotations
 
-import argparse
 import sys
 
+USAGE = """usage: pmastro {render,bench,planeparallel,demo} ...
 
-def _demo(args) -> int:
-    from .demo import main as demo_main
-
-    return demo_main(args.rest)
-
-
-def _bench(args) -> int:
-    what = args.what
-    if what == "transmittance":
-        from .bench.transmittance import main as m
-    elif what == "planeparallel":
-        from .bench.planeparallel import main as m
-    else:  # pragma: no cover - argparse restricts choices
-        raise SystemExit(2)
-    return m(args.rest)
-
-
-def _planeparallel(args) -> int:
-    from .planeparallel._cli import main as m
-
-    return m(args.rest)
+  render [SPEC.toml] -o OUT[.exr|.npy] [--preview]   render a scene (built-in default without SPEC)
+  bench {transmittance,render,planeparallel} [...]   speed-against-error benchmarks
+  planeparallel CASES.json -o OUT.json               plane-parallel solver (DISORT case schema)
+  demo                                               print a transmittance / phase table
+"""
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(
-        prog="pmastro",
-        description="Differentiable light transport in participating media.",
-    )
-    sub = p.add_subparsers(dest="cmd", required=True)
-    d = sub.add_parser("demo", help="print a transmittance and phase-function table (default "
-                       "scene)", add_help=False)
-    d.add_argument("rest", nargs=argparse.REMAINDER)
-    d.set_defaults(fn=_demo)
-    b = sub.add_parser("bench", help="speed-against-error benchmarks", add_help=True)
-    b.add_argument("what", choices=["transmittance", "planeparallel"])
-    b.add_argument("rest", nargs=argparse.REMAINDER)
-    b.set_defaults(fn=_bench)
-    pp = sub.add_parser("planeparallel", help="solve plane-parallel cases (DISORT schema)",
-                        add_help=False)
-    pp.add_argument("rest", nargs=argparse.REMAINDER)
-    pp.set_defaults(fn=_planeparallel)
-    args = p.parse_args(argv)
-    return int(args.fn(args) or 0)
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help"):
+        print(USAGE)
+        return 0 if argv else 2
+    cmd, rest = argv[0], argv[1:]
+    if cmd == "render":
+        from .render_cli import main as m
+    elif cmd == "demo":
+        from .demo import main as m
+    elif cmd == "planeparallel":
+        from .planeparallel._cli import main as m
+    elif cmd == "bench":
+        if not rest or rest[0] not in ("transmittance", "render", "planeparallel"):
+            print("usage: pmastro bench {transmittance,render,planeparallel} [...]",
+                  file=sys.stderr)
+            return 2
+        what, rest = rest[0], rest[1:]
+        if what == "transmittance":
+            from .bench.transmittance import main as m
+        elif what == "render":
+            from .bench.render import main as m
+        else:
+            from .bench.planeparallel import main as m
+    else:
+        print(f"pmastro: unknown command {cmd!r}\n{USAGE}", file=sys.stderr)
+        return 2
+    return int(m(rest) or 0)
 
 
 if __name__ == "__main__":

@@ -100,7 +100,7 @@ def render(scene, camera, integrator, *, spp: int = 1, key=None, rows_per_batch:
     prepared = _prepare(integrator, scene)
     H = camera.height
     if rows_per_batch is None:
-        rows_per_batch = max(1, min(H, 16384 // max(1, camera.width)))
+        rows_per_batch = max(1, min(H, 2048 // max(1, camera.width)))
     if integrator.deterministic:
         passes = 1
     spp_pass = max(1, spp // passes)

@@ -70,6 +70,14 @@ def spectral_to_srgb(image, wavelength_nm, *, exposure: float | None = None):
     transfer function); ``exposure`` scales linear values (default: 99.5th percentile of Y -> 1)."""
     import colour
 
+    wl = np.atleast_1d(np.asarray(wavelength_nm, float))
+    if wl.size == 1:  # monochrome: a grey image, no colour
+        v = np.asarray(image, float)[..., :1]
+        if exposure is None:
+            p = np.percentile(v[np.isfinite(v)], 99.5) if np.any(np.isfinite(v)) else 1.0
+            exposure = 1.0 / p if p > 0 else 1.0
+        g = colour.cctf_encoding(np.clip(v * exposure, 0, 1), function="sRGB")
+        return np.clip(np.repeat(g, 3, axis=-1), 0.0, 1.0)
     xyz = spectral_to_xyz(image, wavelength_nm)
     if exposure is None:
         y = xyz[..., 1]

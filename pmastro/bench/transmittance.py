@@ -42,7 +42,7 @@ def _shell_density_path() -> Path:
 
 def scenes(quick: bool):
     out = {}
-    n_side = 16 if quick else 32
+    n_side = 12 if quick else 24
     # 1. homogeneous slab, tau = 1 along every (vertical) ray
     slab = media.Homogeneous(1.0, bounds=[[-1e3, -1e3, 0.0], [1e3, 1e3, 1.0]])
     o = jnp.tile(jnp.array([[0.0, 0.0, -1.0]]), (64, 1))
@@ -71,6 +71,7 @@ def scenes(quick: bool):
     v = v / np.linalg.norm(v, axis=1, keepdims=True) * rng.normal(0.6, 0.05, (256, 1))
     parts = media.Particles(v, rng.uniform(0.05, 0.12, 256), rng.uniform(0.5, 1.5, 256) / 40,
                             sigma_t=1.0)
+    n_side = n_side // 2  # every lookup sums 256 kernels
     xy = (np.arange(n_side) + 0.5) / n_side * 1.6 - 0.8
     xx, yy = np.meshgrid(xy, xy)
     o = np.stack([xx.ravel(), yy.ravel(), np.full(xx.size, 3.0)], -1)
@@ -111,7 +112,7 @@ def estimators(quick: bool, medium):
            ("RayMarching(256)", RayMarching(256), 1)]
     if medium.has_exact_optical_depth:
         det = [("Exact", Exact(), 1)] + det
-    spps = [4, 64] if quick else [4, 64, 256]
+    spps = [4, 32] if quick else [4, 64]
     mc = []
     for s in spps:
         mc += [(f"DeltaTracking x{s}", DeltaTracking(), s),

@@ -10,3 +10,7 @@ from ._api import layers_from_components as layers_from_components
 from ._api import solve as solve
 
 __all__ = ["Layers", "Solution", "solve", "layers_from_components"]
+
+from ._atmosphere import Atmosphere as Atmosphere  # noqa: E402
+
+__all__ += ["Atmosphere"]

@@ -35,7 +35,6 @@ from ..phase import AbstractPhaseFunction, Isotropic, Rayleigh
 from ._math import legendre, safe_sqrt
 from ._solver import solve_column
 
-_solve_column_jit = jax.jit(solve_column, static_argnames=("nstr", "n_modes", "corrections"))
 IMS_MOMENTS = 257  # moments chi_0..chi_256 for the exact phase series of non-polynomial phases
 
 __all__ = ["Layers", "Solution", "solve"]
@@ -263,6 +262,14 @@ def solve(layers: Layers, *, mu0, view_mu, view_dphi_deg, albedo=0.0, fbeam=1.0,
     fbeam = check_nonnegative("fbeam", as_float_array("fbeam", fbeam, ndim=0))
     fisot = check_nonnegative("fisot", as_float_array("fisot", fisot, ndim=0))
     fluor = check_nonnegative("fluor", as_float_array("fluor", fluor, ndim=0))
+    return _solve_impl(layers, mu0, mu, dphi, alb, fbeam, fisot, fluor, nstr=nstr,
+                       n_modes=n_modes, n_moments=n_moments, surface=surface,
+                       corrections=corrections)
+
+
+@eqx.filter_jit
+def _solve_impl(layers, mu0, mu, dphi, alb, fbeam, fisot, fluor, *, nstr, n_modes, n_moments,
+                surface, corrections):
     dt = jnp.result_type(layers.tau, mu0, mu, float)
     tau = layers.tau.astype(dt)
     ssa = layers.ssa.astype(dt)
@@ -280,7 +287,7 @@ def solve(layers: Layers, *, mu0, view_mu, view_dphi_deg, albedo=0.0, fbeam=1.0,
     phase_dn = layers.phase_values(cos_dn, n_moments).astype(dt)
 
     albedo_bc = alb if surface == "direct" else jnp.zeros((), dt)
-    out = _solve_column_jit(tau, ssa, pmom, phase_up, phase_dn, mu0, mu, dphi_rad, albedo_bc,
+    out = solve_column(tau, ssa, pmom, phase_up, phase_dn, mu0, mu, dphi_rad, albedo_bc,
                        nstr=nstr, n_modes=n_modes, corrections=corrections)
     toa, boa = out["toa_up_I"], out["boa_down_I"]  # (3, nphi, nmu): beam, fisot, fluor
     f_up, f_dn = out["toa_up_flux"], out["boa_down_diffuse_flux"]  # (3,)

@@ -7,6 +7,7 @@ in practice (optically thick layers, coincident cosines, grazing directions).
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -31,7 +32,7 @@ def assoc_legendre(mu, n_l: int, n_m: int):
 
     Returns shape ``(n_m, n_l) + mu.shape``, zero for l < m. ``Lambda_l^0 = P_l``. The
     Condon-Shortley sign is dropped (only products at equal m occur). Upward recurrence in l for
-    all m at once, stable for all |mu| <= 1.
+    all m at once (a ``lax.scan``: compile time independent of n_l), stable for all |mu| <= 1.
     """
     mu = jnp.asarray(mu)
     s = safe_sqrt(1.0 - mu * mu)
@@ -39,35 +40,47 @@ def assoc_legendre(mu, n_l: int, n_m: int):
     shape = (n_m,) + (1,) * mu.ndim
     # Lambda_m^m = prod_{j=1..m} sqrt((2j-1)/(2j)) * s^m
     fac = np.concatenate([[1.0], np.cumprod(np.sqrt((2.0 * ms[1:] - 1.0) / (2.0 * ms[1:])))])
-    powers = [jnp.ones_like(mu)]
-    for _ in range(1, n_m):
-        powers.append(powers[-1] * s)
-    diag = jnp.stack(powers) * fac.reshape(shape)  # (M, ...)
+    s_pow = jnp.exp(ms.reshape(shape) * jnp.log(jnp.where(s > 0, s, 1.0))[None])
+    s_pow = jnp.where((s > 0)[None] | (ms == 0).reshape(shape), s_pow, 0.0)
+    diag = s_pow * fac.reshape(shape)  # (M, ...)
     sub = np.sqrt(2.0 * ms + 1.0).reshape(shape) * mu[None] * diag  # Lambda_{m+1}^m
+    ls = np.arange(n_l, dtype=float)[:, None]
+    valid = ls >= ms[None, :] + 2
+    den = np.sqrt(np.where(valid, ls * ls - ms * ms, 1.0))
+    a = np.where(valid, (2.0 * ls - 1.0) / den, 0.0)
+    b = np.where(valid, np.sqrt(np.where(valid, (ls - 1.0) ** 2 - ms * ms, 0.0)) / den, 0.0)
+    is_diag = ls == ms[None, :]
+    is_sub = ls == ms[None, :] + 1
+    dt = jnp.result_type(mu, float)
+
+    def step(carry, xs):
+        prev1, prev2 = carry
+        al, bl, dl, sl = xs
+        r = lambda v: v.reshape(shape)
+        cur = r(al) * mu[None] * prev1 - r(bl) * prev2
+        cur = jnp.where(r(dl), diag, jnp.where(r(sl), sub, cur))
+        return (cur, prev1), cur
+
     zero = jnp.zeros_like(diag)
-    out = []
-    prev1, prev2 = zero, zero
-    for l in range(n_l):
-        valid = l >= ms + 2
-        den = np.sqrt(np.where(valid, l * l - ms * ms, 1.0))
-        a = np.where(valid, (2.0 * l - 1.0) / den, 0.0).reshape(shape)
-        b = np.where(valid, np.sqrt(np.where(valid, (l - 1.0) ** 2 - ms * ms, 0.0)) / den,
-                     0.0).reshape(shape)
-        cur = a * mu[None] * prev1 - b * prev2
-        cur = jnp.where((ms == l).reshape(shape), diag, cur)
-        cur = jnp.where((ms + 1 == l).reshape(shape), sub, cur)
-        out.append(cur)
-        prev2, prev1 = prev1, cur
-    return jnp.stack(out, axis=1)
+    xs = (jnp.asarray(a, dt), jnp.asarray(b, dt), jnp.asarray(is_diag), jnp.asarray(is_sub))
+    _, out = jax.lax.scan(step, (zero, zero), xs)  # (n_l, M, ...)
+    return jnp.moveaxis(out, 0, 1)
 
 
 def legendre(x, n_l: int):
-    """Legendre polynomials ``P_l(x)``, l = 0..n_l-1: shape ``(n_l,) + x.shape``."""
+    """Legendre polynomials ``P_l(x)``, l = 0..n_l-1: shape ``(n_l,) + x.shape`` (lax.scan)."""
     x = jnp.asarray(x)
-    p = [jnp.ones_like(x), x]
-    for l in range(2, n_l):
-        p.append(((2.0 * l - 1.0) * x * p[-1] - (l - 1.0) * p[-2]) / l)
-    return jnp.stack(p[:n_l])
+    dt = jnp.result_type(x, float)
+    ls = jnp.arange(2, max(n_l, 2), dtype=dt)
+
+    def step(carry, l):
+        p1, p0 = carry  # P_{l-1}, P_{l-2}
+        p = ((2.0 * l - 1.0) * x * p1 - (l - 1.0) * p0) / l
+        return (p, p1), p
+
+    one = jnp.ones_like(x, dtype=dt)
+    _, rest = jax.lax.scan(step, (x.astype(dt), one), ls)
+    return jnp.concatenate([one[None], x.astype(dt)[None], rest], axis=0)[:n_l]
 
 
 def phi1(x):

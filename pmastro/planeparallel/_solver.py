@@ -19,9 +19,10 @@ Method (Stamnes & Swanson 1981; Stamnes & Conklin 1984; Stamnes et al. 1988, "DI
   within a relative 1e-5 of 1/k (the beam-eigenvalue coincidence) mu0 is moved by 2e-5 in that
   layer and mode only, as DISORT moves it by hand (its fatal error); the error this makes is
   of order 1e-5 in that mode's particular solution.
-- Single-scattering albedo 1 is multiplied by (1 - 1e-9) inside (DISORT dithers by 1e-14):
-  the eigenvalue k ~ sqrt(3 (1 - w')) must stay resolvable by eigh. This biases the result by
-  ~1e-9 times the mean number of scatterings (< 3e-6 at tau = 50).
+- Every w' is multiplied by (1 - 1e-8) inside (DISORT dithers w = 1 by 1e-14):
+  the eigenvalue k ~ sqrt(3 (1 - w')) must stay resolvable by eigh, and gradients at w = 1 need
+  it larger still (AD error ~ 2e-5 relative at 1e-8, 2e-4 at 1e-9). This biases results by
+  ~1e-8 times the mean number of scatterings (~1e-5 at tau = 50, ssa = 1).
 - Intensities at any user cosine by integrating the source function analytically over each
   layer; Nakajima & Tanaka (1988) TMS correction (exact single scattering with the untruncated
   phase function) and, in the aureole, their IMS correction, both as in DISORT 2.0.
@@ -38,7 +39,7 @@ import numpy as np
 
 from ._math import assoc_legendre, double_gauss, exp_diff_ratio, legendre, phi1, xi_ims
 
-SSA_GUARD = 1e-9  # w' -> w' (1 - SSA_GUARD)
+SSA_GUARD = 1e-8  # w' -> w' (1 - SSA_GUARD)
 MU0_COINCIDENCE = 1e-5  # |mu0 k - 1| below this: move mu0 ...
 MU0_SHIFT = 2e-5  # ... by this relative amount, in that layer and mode only
 IMS_TINY = 1e-4  # DISORT's thresholds for applying the IMS correction
@@ -220,10 +221,10 @@ def _solve_mode(m, ylm_q, ylm_0, ylm_u, parity, omega, gprime, dtau, mu0, view_m
     # up: C+ with decaying-downward solution integrates as same_dir; C- as opp_dir
     src_up = (jnp.einsum("nuj,nuj,njs->nus", h_d_up, same_dir, cp)
               + jnp.einsum("nuj,nuj,njs->nus", h_u_up, opp_dir, cm))
-    src_up = src_up + (beam_top[:, None] * hz_up * beam_int_up)[:, :, None] * is_beam
+    src_up = src_up + (beam_top[:, None] * hz_up * beam_int_up)[:, :, None] * is_beam[None, None, :]
     src_dn = (jnp.einsum("nuj,nuj,njs->nus", h_d_dn, opp_dir, cp)
               + jnp.einsum("nuj,nuj,njs->nus", h_u_dn, same_dir, cm))
-    src_dn = src_dn + (beam_top[:, None] * hz_dn * beam_int_dn)[:, :, None] * is_beam
+    src_dn = src_dn + (beam_top[:, None] * hz_dn * beam_int_dn)[:, :, None] * is_beam[None, None, :]
 
     flux_dn_q = 2.0 * (w_q * mu_q) @ i_bot_dn  # (3,) /pi: diffuse flux / pi
     i_surf = m0f * albedo_bc * flux_dn_q + jnp.stack([surf_beam, jnp.zeros((), dt), m0f])

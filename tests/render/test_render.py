@@ -7,8 +7,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-
 from conftest import X64  # noqa: E402
+
 from pmastro import media, phase
 from pmastro.camera import Orthographic, Perspective
 from pmastro.integrators import EmissionAbsorption, PathTracer, SingleScattering

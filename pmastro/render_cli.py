@@ -1,0 +1,86 @@
+"""``pmastro render [SPEC.toml] -o OUT[.exr|.npy] [--preview]``."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def write_outputs(img, job, out: Path, *, preview: bool, elapsed: float) -> list[Path]:
+    from .io import atomic_path, atomic_save_npy, write_spectral_exr
+    from .spectrum import linear_srgb, spectral_to_srgb
+
+    wl = job.scene.wavelengths_nm
+    written = []
+    if out.suffix == ".npy":
+        atomic_save_npy(out, img.astype(np.float32))
+    else:
+        rgb = linear_srgb(img, wl).astype(np.float32) if wl.size > 1 else None
+        meta = {"pmastro_method": job.method, "pmastro_spp": int(job.spp),
+                "pmastro_seed": int(job.seed), "pmastro_spec": str(job.source),
+                "pmastro_length_unit": job.length_unit, "pmastro_render_seconds": elapsed}
+        write_spectral_exr(out, img.astype(np.float32), wl, rgb=rgb, metadata=meta)
+    written.append(out)
+    if preview:
+        from PIL import Image
+
+        png = out.with_suffix(".png")
+        srgb = (spectral_to_srgb(img, wl) * 255 + 0.5).astype(np.uint8)
+        with atomic_path(png) as tmp:
+            Image.fromarray(srgb).save(tmp, format="PNG")
+        written.append(png)
+    return written
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="pmastro render", description=__doc__)
+    p.add_argument("spec", nargs="?", help="scene spec (TOML); default: the built-in scene")
+    p.add_argument("-o", "--output", required=True, help="OUT.exr (default) or OUT.npy")
+    p.add_argument("--preview", action="store_true", help="also write OUT.png (sRGB)")
+    p.add_argument("--spp", type=int, help="override [render].spp")
+    p.add_argument("--x64", action="store_true", help="render in float64")
+    p.add_argument("--no-progress", action="store_true")
+    a = p.parse_args(argv)
+    import jax
+
+    if a.x64:
+        jax.config.update("jax_enable_x64", True)
+    from . import spec as S
+    from .render import render
+
+    try:
+        job = S.load(a.spec) if a.spec else S.parse(S.DEFAULT_SPEC, path="<built-in default>")
+    except S.SpecError as e:
+        print(f"pmastro render: {e}", file=sys.stderr)
+        return 2
+    if a.spp is not None:
+        if a.spp < 1:
+            print(f"pmastro render: --spp={a.spp} must be >= 1", file=sys.stderr)
+            return 2
+        job.spp = a.spp
+    out = Path(a.output)
+    if out.suffix not in (".exr", ".npy"):
+        out = out.with_name(out.name + ".exr")
+    if not out.parent.exists():
+        out.parent.mkdir(parents=True)
+    t0 = time.perf_counter()
+    img = render(job.scene, job.camera, job.integrator, spp=job.spp,
+                 key=jax.random.key(job.seed), passes=job.passes,
+                 progress=not a.no_progress)
+    elapsed = time.perf_counter() - t0
+    if not np.all(np.isfinite(img)):
+        bad = int(np.sum(~np.isfinite(img)))
+        print(f"pmastro render: {bad} non-finite pixel values; nothing written", file=sys.stderr)
+        return 1
+    files = write_outputs(img, job, out, preview=a.preview, elapsed=elapsed)
+    print(f"rendered {job.camera.width}x{job.camera.height}x{img.shape[-1]} ({job.method}, "
+          f"spp {job.spp}) in {elapsed:.1f} s -> " + ", ".join(str(f) for f in files))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -8,7 +8,9 @@ Format (every key is checked; unknown keys are errors)::
 
     [[media]]                         # one or more; several are summed
     type = "grid"                     # grid | homogeneous | particles | spherical_shell |
-                                      # ellipsoidal_shell | bipolar | exponential_atmosphere
+                                      # ellipsoidal_shell | bipolar | earth_atmosphere
+                                      # (pressure_hpa, aod_550, angstrom, aerosol_ssa,
+                                      # aerosol_g, aerosol_scale_height, ...: pmastro.sky)
     density = "file.npy"              # grid: [z, y, x] array, path relative to the spec
     bounds = [[-1, -1, -1], [1, 1, 1]]
     sigma_t = 8.0                     # extinction per unit density per unit length (or a list
@@ -20,10 +22,11 @@ Format (every key is checked; unknown keys are errors)::
     emission_power = 1                # emission ~ density^power (2 for recombination lines)
 
     [[lights]]                        # point (position, intensity) | directional (to_sun,
-    type = "point"                    # irradiance | "solar") | environment (radiance)
+    type = "point"                    # irradiance | "solar") | environment (radiance) |
+                                      # sun (zenith_deg, azimuth_deg; ASTM G173 irradiance)
 
-    [surface]                         # optional: plane (point, normal, albedo) or
-    type = "plane"                    # sphere (center, radius, albedo)
+    [surface]                         # optional: plane (point, normal, albedo),
+    type = "plane"                    # sphere (center, radius, albedo), planet (albedo)
 
     [camera]                          # perspective (origin, target, up, fov_deg) |
     type = "perspective"              # orthographic (origin, target, up, extent) |
@@ -37,7 +40,8 @@ Format (every key is checked; unknown keys are errors)::
     seed = 0
     steps = 128                       # quadrature nodes per camera ray (deterministic methods)
     shadow_steps = 64
-    sampling = "uniform"              # | "equiangular" (one point light)
+    sampling = "uniform"              # | "equiangular" (one point light) | "adaptive"
+    shadow = "march"                  # | "gauss_legendre" (smooth media: atmospheres)
     light_cache = "auto"              # shadow-transmittance volume: "auto" (64^3 for
                                       # heterogeneous non-atmospheric media), N, or "none"
     max_bounces = 64                  # path tracing
@@ -61,7 +65,7 @@ from . import surfaces as S
 from .camera import Fisheye, Orthographic, Perspective
 from .integrators import EmissionAbsorption, PathTracer, SingleScattering, SingleScatteringMC
 from .scene import Scene
-from .transmittance import RayMarching
+from .transmittance import GaussLegendre, RayMarching
 
 
 class SpecError(ValueError):
@@ -238,9 +242,19 @@ def _medium(ctx, i, spec):
                    center=d.get("center", (0.0, 0.0, 0.0)),
                    orientation=np.radians(d.get("orientation_deg", (0.0, 0.0, 0.0))),
                    bounds=d.get("bounds"), **kw)
+    elif t == "earth_atmosphere":
+        from .sky import earth_atmosphere
+
+        keys = {"type": True, "pressure_hpa": False, "aod_550": False, "angstrom": False,
+                "aerosol_ssa": False, "aerosol_g": False, "aerosol_scale_height": False,
+                "rayleigh_scale_height": False, "top_altitude": False, "planet_radius": False}
+        d = _take(ctx, spec, where, keys)
+        d.pop("type")
+        return _build(ctx, where, earth_atmosphere, ctx.wavelengths, **d)
     else:
         raise ctx.err(f"{where}.type", f"unknown medium type {t!r}; allowed: grid, "
-                      "homogeneous, particles, spherical_shell, ellipsoidal_shell, bipolar")
+                      "homogeneous, particles, spherical_shell, ellipsoidal_shell, bipolar, "
+                      "earth_atmosphere")
     return _with_power(ctx, where, m, power)
 
 
@@ -263,8 +277,16 @@ def _light(ctx, i, spec, wavelengths):
     if t == "environment":
         d = _take(ctx, spec, where, {"type": True, "radiance": True})
         return _build(ctx, where, L.EnvironmentLight, d["radiance"])
+    if t == "sun":
+        from .sky import sun
+
+        d = _take(ctx, spec, where, {"type": True, "zenith_deg": True, "azimuth_deg": False,
+                                     "irradiance": False})
+        irr = d.get("irradiance", "solar")
+        return _build(ctx, where, sun, wavelengths, d["zenith_deg"], d.get("azimuth_deg", 0.0),
+                      irradiance=None if irr == "solar" else irr)
     raise ctx.err(f"{where}.type", f"unknown light type {t!r}; allowed: directional, "
-                  "environment, point")
+                  "environment, point, sun")
 
 
 def _surface(ctx, spec):
@@ -275,12 +297,18 @@ def _surface(ctx, spec):
                                      "albedo": False})
         return _build(ctx, where, S.LambertianPlane, d.get("point", (0, 0, 0)),
                       d.get("normal", (0, 0, 1)), d.get("albedo", 0.3))
+    if t == "planet":
+        from .sky import EARTH_RADIUS
+
+        d = _take(ctx, spec, where, {"type": True, "radius": False, "albedo": False})
+        return _build(ctx, where, S.LambertianSphere, (0.0, 0.0, 0.0),
+                      d.get("radius", EARTH_RADIUS), d.get("albedo", 0.1))
     if t == "sphere":
         d = _take(ctx, spec, where, {"type": True, "center": False, "radius": True,
                                      "albedo": False})
         return _build(ctx, where, S.LambertianSphere, d.get("center", (0, 0, 0)), d["radius"],
                       d.get("albedo", 0.3))
-    raise ctx.err(f"{where}.type", f"unknown surface type {t!r}; allowed: plane, sphere")
+    raise ctx.err(f"{where}.type", f"unknown surface type {t!r}; allowed: plane, planet, sphere")
 
 
 def _camera(ctx, spec):
@@ -321,7 +349,7 @@ def _integrator(ctx, spec):
     where = "render"
     d = _take(ctx, spec, where, {"method": False, "spp": False, "seed": False, "steps": False,
                                  "shadow_steps": False, "sampling": False, "light_cache": False,
-                                 "max_bounces": False, "passes": False})
+                                 "max_bounces": False, "passes": False, "shadow": False})
     method = d.get("method", "single-scattering")
     if method not in METHODS:
         raise ctx.err(f"{where}.method", f"unknown method {method!r}; allowed: {list(METHODS)}")
@@ -332,10 +360,13 @@ def _integrator(ctx, spec):
             lc = None
         elif lc != "auto":
             lc = _integer(ctx, f"{where}.light_cache", lc, 2)
+        ns = _integer(ctx, f"{where}.shadow_steps", d.get("shadow_steps", 64))
+        kind = d.get("shadow", "march")
+        if kind not in ("march", "gauss_legendre"):
+            raise ctx.err(f"{where}.shadow", f"{kind!r}; allowed: 'march', 'gauss_legendre'")
+        shadow = RayMarching(ns) if kind == "march" else GaussLegendre(ns)
         integ = _build(ctx, where, SingleScattering, steps, sampling=d.get("sampling", "uniform"),
-                       shadow=RayMarching(_integer(ctx, f"{where}.shadow_steps",
-                                                   d.get("shadow_steps", 64))),
-                       light_cache=lc)
+                       shadow=shadow, light_cache=lc)
     elif method == "emission-absorption":
         integ = EmissionAbsorption(steps)
     elif method == "path-tracing":
@@ -351,6 +382,7 @@ def _integrator(ctx, spec):
 
 def parse(text: str, *, path: str = "<spec>", base: Path | None = None) -> RenderJob:
     ctx = _Ctx(path, base or Path.cwd())
+    ctx.wavelengths = [550.0]
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
@@ -363,6 +395,7 @@ def parse(text: str, *, path: str = "<spec>", base: Path | None = None) -> Rende
     if not isinstance(wl, list) or not wl or not all(
             isinstance(v, (int, float)) and not isinstance(v, bool) and v > 0 for v in wl):
         raise ctx.err("scene.wavelengths_nm", f"{wl!r} must be a non-empty list of numbers > 0")
+    ctx.wavelengths = wl
     unit = sc.get("length_unit", "1")
     if unit not in LENGTH_UNITS:
         raise ctx.err("scene.length_unit", f"{unit!r}; allowed: {sorted(LENGTH_UNITS)}")

@@ -30,3 +30,11 @@ def surface_distance(scene, origin, direction):
     if scene.surface is None:
         return jnp.asarray(jnp.inf, origin.dtype)
     return scene.surface.intersect(origin, direction)
+
+
+def ray_offset(x):
+    """Distance to push a secondary ray off a surface: well above float rounding at ``|x|``
+    (2e-5 relative: 128 m on an Earth-sized planet in float32, where one ulp is 0.5 m)."""
+    import jax.numpy as jnp
+
+    return 1e-6 + 2e-5 * jnp.max(jnp.abs(x))

@@ -10,7 +10,7 @@ import numpy as np
 from ..lights import PointLight
 from ..media import Grid
 from ..transmittance import AbstractDeterministicEstimator, RayMarching
-from ._base import AbstractIntegrator, surface_distance
+from ._base import AbstractIntegrator, ray_offset, surface_distance
 
 _BIG = 1e30
 
@@ -74,9 +74,11 @@ class SingleScattering(AbstractIntegrator):
     quadrature along the camera ray, with deterministic shadow rays; plus emission, the
     directly lit surface, and the attenuated environment.
 
-    ``sampling``: "uniform" (midpoint steps) or "equiangular" (nodes uniform in the angle
+    ``sampling``: "uniform" (midpoint steps), "equiangular" (nodes uniform in the angle
     subtended at the scene's single point light, Kulla & Fajardo 2012, which removes the
-    1/r^2 peak of rays passing near a star). Camera and shadow optical depths are closed form
+    1/r^2 peak of rays passing near a star) or "adaptive" (a 64-sample pilot pass of sigma_t,
+    then midpoint nodes uniform in 0.7 x optical depth + 0.3 x length: for long rays through
+    strongly varying media, e.g. horizontal views through an exponential atmosphere). Camera and shadow optical depths are closed form
     when the medium has them (``shadow`` is then unused); otherwise camera optical depth is
     integrated over the same nodes and shadow rays use ``shadow`` (default RayMarching(64)).
     ``light_cache=R``: shadow transmittance of each light precomputed once per render on an
@@ -96,9 +98,9 @@ class SingleScattering(AbstractIntegrator):
     def __init__(self, num_steps: int = 128, *, sampling: str = "uniform", shadow=None,
                  light_cache: int | str | None = "auto"):
         self.num_steps = _check_n("SingleScattering.num_steps", num_steps)
-        if sampling not in ("uniform", "equiangular"):
+        if sampling not in ("uniform", "equiangular", "adaptive"):
             raise ValueError(f"SingleScattering.sampling={sampling!r}; allowed: 'uniform', "
-                             "'equiangular'.")
+                             "'equiangular', 'adaptive'.")
         self.sampling = sampling
         self.shadow = RayMarching(64) if shadow is None else shadow
         if not isinstance(self.shadow, AbstractDeterministicEstimator):
@@ -172,7 +174,7 @@ class SingleScattering(AbstractIntegrator):
     def _visible(self, scene, x, wi, dist):
         if scene.surface is None:
             return jnp.asarray(True)
-        return scene.surface.intersect(x + 1e-6 * wi, wi) >= dist
+        return scene.surface.intersect(x + ray_offset(x) * wi, wi) >= dist
 
     def _direct(self, scene, prepared, x, direction):
         """sigma_s-free in-scattered radiance sum_l p(cos) L_l T_l at one point."""
@@ -194,6 +196,20 @@ class SingleScattering(AbstractIntegrator):
         if self.sampling == "uniform":
             ts = t0 + k * (t1 - t0)
             return ts, jnp.full((n,), (t1 - t0) / n)
+        if self.sampling == "adaptive":
+            m = 64
+            edges = t0 + (t1 - t0) * jnp.arange(m + 1, dtype=origin.dtype) / m
+            mids = 0.5 * (edges[1:] + edges[:-1])
+            sig = jax.vmap(lambda t: jnp.max(scene.medium.sigma_t(origin + t * direction)))(mids)
+            sig = jax.lax.stop_gradient(sig)  # node placement is not differentiated
+            c = jnp.concatenate([jnp.zeros((1,), sig.dtype), jnp.cumsum(sig)])
+            tot = c[-1]
+            frac = jnp.arange(m + 1, dtype=origin.dtype) / m
+            F = jnp.where(tot > 0, 0.7 * c / jnp.where(tot > 0, tot, 1.0) + 0.3 * frac, frac)
+            kb = jnp.arange(n + 1, dtype=origin.dtype) / n
+            bounds = jnp.interp(kb, F, edges)
+            ts = jnp.interp(k, F, edges)
+            return ts, jnp.diff(bounds)
         light = next(li for li in scene.lights if isinstance(li, PointLight))
         tc = jnp.dot(light.position - origin, direction)
         perp = origin + tc * direction - light.position
@@ -251,7 +267,7 @@ class SingleScattering(AbstractIntegrator):
             cos = jnp.maximum(jnp.dot(nrm, wi), 0.0)
             T = jnp.ones((scene.n_wavelengths,), x.dtype)
             if scene.medium is not None:
-                T = jnp.exp(-scene.spectrum(self._shadow_tau(scene.medium, x + 1e-6 * nrm, wi,
+                T = jnp.exp(-scene.spectrum(self._shadow_tau(scene.medium, x + ray_offset(x) * nrm, wi,
                                                              dist)))
             total = total + scene.spectrum(Li) * cos * T
         return alb / jnp.pi * total

@@ -13,7 +13,7 @@ import numpy as np
 from .._rng import _pcg, seed_from_key, uniform
 from ..geometry import direction_from_cos, orthonormal_basis
 from ..transmittance._tracking import track
-from ._base import AbstractIntegrator, surface_distance
+from ._base import AbstractIntegrator, ray_offset, surface_distance
 
 _BIG = 1e30
 
@@ -51,17 +51,22 @@ class PathTracer(AbstractIntegrator):
     """
 
     max_bounces: int = eqx.field(static=True)
+    min_order: int = eqx.field(static=True)
     rr_depth: int = eqx.field(static=True)
     max_events: int = eqx.field(static=True)
     shadow_max_events: int = eqx.field(static=True)
     deterministic = False
 
     def __init__(self, max_bounces: int = 64, *, rr_depth: int = 5, max_events: int = 4096,
-                 shadow_max_events: int = 1024):
+                 shadow_max_events: int = 1024, min_order: int = 0):
         for name, v in (("max_bounces", max_bounces), ("rr_depth", rr_depth),
                         ("max_events", max_events), ("shadow_max_events", shadow_max_events)):
             if not isinstance(v, (int, np.integer)) or v < 1:
                 raise ValueError(f"PathTracer.{name}={v!r} must be an integer >= 1.")
+        if not isinstance(min_order, (int, np.integer)) or not 0 <= min_order <= max_bounces:
+            raise ValueError(f"PathTracer.min_order={min_order!r} must be an integer in "
+                             f"[0, max_bounces={max_bounces}].")
+        self.min_order = int(min_order)
         self.max_bounces = int(max_bounces)
         self.rr_depth = int(rr_depth)
         self.max_events = int(max_events)
@@ -79,7 +84,7 @@ class PathTracer(AbstractIntegrator):
                       max_events=self.shadow_max_events, loop="while", seed=seed)
             T = scene.spectrum(s.w)
         if scene.surface is not None:
-            vis = scene.surface.intersect(x + 1e-6 * wi, wi) >= dist
+            vis = scene.surface.intersect(x + ray_offset(x) * wi, wi) >= dist
             T = jnp.where(vis, T, 0.0)
         return T
 
@@ -101,7 +106,7 @@ class PathTracer(AbstractIntegrator):
         for k, light in enumerate(scene.delta_lights):
             wi, Li, dist = light.sample(x, None)
             cos = jnp.maximum(jnp.dot(nrm, wi), 0.0)
-            T = self._shadow(scene, x + 1e-6 * nrm, wi, dist,
+            T = self._shadow(scene, x + ray_offset(x) * nrm, wi, dist,
                              _pcg(seed ^ jnp.uint32(0x85EBCA6B * (k + 1))))
             L = L + w * alb / jnp.pi * cos * scene.spectrum(Li) * T
         return L
@@ -137,7 +142,8 @@ class PathTracer(AbstractIntegrator):
             """The flight left the medium: hit the surface or escape."""
             L = s.L
             if env is not None:
-                L = L + jnp.where(s.hits_surface, 0.0, s.w * scene.spectrum(env.radiance))
+                counted = (~s.hits_surface) & (s.depth >= self.min_order)
+                L = L + jnp.where(counted, s.w * scene.spectrum(env.radiance), 0.0)
             alive = jnp.array(False)
             x, d, w, depth = s.x, s.d, s.w, s.depth
             if scene.surface is not None:
@@ -145,7 +151,7 @@ class PathTracer(AbstractIntegrator):
                 xh = s.x + t_s * s.d
                 hit = s.hits_surface & jnp.isfinite(t_s)
                 Ls = self._nee_surface(scene, xh, s.w, _pcg(seed ^ (s.i * jnp.uint32(3))))
-                L = L + jnp.where(hit, Ls, 0.0)
+                L = L + jnp.where(hit & (s.depth + 1 >= self.min_order), Ls, 0.0)
                 # cosine-weighted bounce: weight *= albedo
                 nrm = scene.surface.normal(xh)
                 cu = jnp.sqrt(u(s, 5))
@@ -153,7 +159,7 @@ class PathTracer(AbstractIntegrator):
                 alb = scene.spectrum(scene.surface.albedo_at(xh))
                 can = hit & (s.depth + 1 < self.max_bounces)
                 alive = can
-                x = jnp.where(can, xh + 1e-6 * nrm, x)
+                x = jnp.where(can, xh + ray_offset(xh) * nrm, x)
                 d = jnp.where(can, new_d, d)
                 w = jnp.where(can, w * alb, w)
                 depth = jnp.where(hit, depth + 1, depth)
@@ -192,7 +198,8 @@ class PathTracer(AbstractIntegrator):
                 scatter = u(s, 1) < p_s
                 L_em = s.L
                 if medium.emits:
-                    L_em = L_em + s.w * scene.spectrum(medium.emission(xc)) / mu_safe
+                    L_em = L_em + jnp.where(s.depth >= self.min_order, s.w * scene.spectrum(
+                        medium.emission(xc)) / mu_safe, 0.0)
                 w_s = s.w * sig_s / (mu_safe * jnp.where(p_s > 0, p_s, 1.0))
                 w_n = s.w * sig_n / (mu_safe * jnp.where(p_s < 1, 1.0 - p_s, 1.0))
                 dead = tot <= 0  # nothing can happen: absorbed for sure
@@ -216,6 +223,7 @@ class PathTracer(AbstractIntegrator):
                 rr = depth >= self.rr_depth
                 survive = jnp.where(rr, u(s, 4) < q, True)
                 w_new = jnp.where(rr, w_new / q, w_new)
+                Lnee = jnp.where(depth >= self.min_order, Lnee, 0.0)
                 scattered = s._replace(
                     x=xc, d=new_d, w=w_new, L=L_em + Lnee, depth=depth,
                     alive=go_on & survive & ~dead, new_segment=jnp.array(True))

@@ -12,7 +12,7 @@ from pmastro.cli import main as cli_main
 from pmastro.io import read_spectral_exr
 
 ROOT = Path(__file__).parents[2]
-MODELS = sorted((ROOT / "models" / "nebulae").glob("*.toml"))
+MODELS = sorted((ROOT / "models").glob("*/*.toml"))
 
 MINI = """
 [scene]

@@ -82,7 +82,7 @@ def bench(quick: bool):
                                 else [1, 4, 16])]:
         for spp in spps:
             passes = 4
-            imgs, cpu, wall = _timed(lambda integ=integ, spp=spp: np.stack([
+            imgs, cpu, wall = _timed(lambda integ=integ, spp=spp, passes=passes: np.stack([
                 render(scene, cam, integ, spp=spp, key=jax.random.key(100 + p))[..., 0]
                 for p in range(passes)]))
             mean = imgs.mean(0)

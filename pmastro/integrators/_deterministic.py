@@ -78,8 +78,8 @@ class SingleScattering(AbstractIntegrator):
     subtended at the scene's single point light, Kulla & Fajardo 2012, which removes the
     1/r^2 peak of rays passing near a star) or "adaptive" (a 64-sample pilot pass of sigma_t,
     then midpoint nodes uniform in 0.7 x optical depth + 0.3 x length: for long rays through
-    strongly varying media, e.g. horizontal views through an exponential atmosphere). Camera and shadow optical depths are closed form
-    when the medium has them (``shadow`` is then unused); otherwise camera optical depth is
+    strongly varying media, e.g. horizontal views through an exponential atmosphere). Camera
+    and shadow optical depths are closed form when the medium has them (``shadow`` is then unused); otherwise camera optical depth is
     integrated over the same nodes and shadow rays use ``shadow`` (default RayMarching(64)).
     ``light_cache=R``: shadow transmittance of each light precomputed once per render on an
     R^3 grid over the medium's bounds and interpolated trilinearly (cost per camera node: one
@@ -267,7 +267,7 @@ class SingleScattering(AbstractIntegrator):
             cos = jnp.maximum(jnp.dot(nrm, wi), 0.0)
             T = jnp.ones((scene.n_wavelengths,), x.dtype)
             if scene.medium is not None:
-                T = jnp.exp(-scene.spectrum(self._shadow_tau(scene.medium, x + ray_offset(x) * nrm, wi,
-                                                             dist)))
+                xo = x + ray_offset(x) * nrm
+                T = jnp.exp(-scene.spectrum(self._shadow_tau(scene.medium, xo, wi, dist)))
             total = total + scene.spectrum(Li) * cos * T
         return alb / jnp.pi * total

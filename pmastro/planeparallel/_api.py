@@ -1,4 +1,4 @@
-"""Public entry points of the plane-parallel solver: :class:`Layers`, :func:`solve`, :class:`Solution`.
+"""Public entry points of the plane-parallel solver: Layers, solve, Solution.
 
 Conventions (those of DISORT, see tests/data/disort/PROVENANCE.md):
 

@@ -1,4 +1,4 @@
-"""Numerical helpers of the plane-parallel solver: quadrature, Legendre functions, safe exponentials.
+"""Helpers of the plane-parallel solver: quadrature, Legendre functions, safe exponentials.
 
 All functions are plain ``jnp`` (or NumPy for the static quadrature), differentiable, and written
 so that neither the values nor the gradients overflow or divide by zero at the limits that occur

@@ -4,8 +4,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-
 from conftest import X64  # noqa: E402
+
 from pmastro import planeparallel as pp
 from pmastro import sky
 from pmastro.integrators import PathTracer, SingleScattering

@@ -79,8 +79,9 @@ class SingleScattering(AbstractIntegrator):
     1/r^2 peak of rays passing near a star) or "adaptive" (a 64-sample pilot pass of sigma_t,
     then midpoint nodes uniform in 0.7 x optical depth + 0.3 x length: for long rays through
     strongly varying media, e.g. horizontal views through an exponential atmosphere). Camera
-    and shadow optical depths are closed form when the medium has them (``shadow`` is then unused); otherwise camera optical depth is
-    integrated over the same nodes and shadow rays use ``shadow`` (default RayMarching(64)).
+    and shadow optical depths are closed form when the medium has them (``shadow`` is then
+    unused); otherwise camera optical depth is integrated over the same nodes and shadow rays
+    use ``shadow`` (default RayMarching(64)).
     ``light_cache=R``: shadow transmittance of each light precomputed once per render on an
     R^3 grid over the medium's bounds and interpolated trilinearly (cost per camera node: one
     lookup instead of a shadow march). ``light_cache="auto"`` (default) uses 64^3 for media

@@ -1,0 +1,212 @@
+"""Benchmark of pmastro.planeparallel against DISORT (``pmastro bench planeparallel``).
+
+Prints (and with ``--write FILE`` appends as Markdown):
+
+1. error against the DISORT references (nstr = 128) versus nstr, and against DISORT at equal nstr;
+2. solves per second for 1 layer (Rayleigh, case a) and 40 layers (Earth-like, case d), single
+   (jit, one column) and batched (vmap over 64 wavelength x geometry combinations), next to
+   pydisort's medians from ``timing.json`` (measured on a shared 2-core x86_64 machine like this
+   one; pydisort itself is not installed here);
+3. the cost of a gradient (reverse mode, w.r.t. tau, ssa, albedo of every layer/column) relative
+   to the forward solve.
+
+Every solve returns the 6 x 3 view grid at TOA (up) and BOA (down), fluxes and the
+atmospheric-correction terms; pydisort's "12 dirs" timings are 12 cosines x 3 azimuths x 2 levels.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import platform
+import statistics
+import subprocess
+import time
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+from pmastro.phase import Rayleigh  # noqa: E402
+from pmastro.planeparallel import Atmosphere, Layers, layers_from_components, solve  # noqa: E402
+
+ROOT = pathlib.Path(__file__).resolve().parents[2]
+REF = ROOT / "tests" / "data" / "disort"
+SHARED_TIMING = ROOT.parent / "shared" / "reference" / "disort" / "timing.json"
+VIEW_MU = jnp.array([0.1, 0.2, 0.4, 0.6, 0.8, 1.0])
+DPHI = jnp.array([0.0, 90.0, 180.0])
+SUBSET = ["a_rayleigh_tau0.25_mu0_0.6_A0.25", "a_rayleigh_tau1_mu0_0.2_A0.8",
+          "b_isotropic_ssa0.9_tau10_mu0_0.5", "b_isotropic_ssa1_tau1_mu0_1",
+          "c_hg_g0.75_ssa0.999_tau8_mu0_1", "c_hg_g0.75_ssa0.9_tau1_mu0_0.5",
+          "d_earthlike_450nm"]
+
+
+def _rel(a, b):
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    return float(np.max(np.abs(a - b) / np.maximum(np.abs(b), 1e-12)))
+
+
+def error_table(nstrs, all_cases: bool):
+    with open(REF / "cases.json", encoding="utf-8") as fh:
+        cases = json.load(fh)
+    if not all_cases:
+        cases = [c for c in cases if c["id"] in SUBSET]
+    rows = []
+    for n in nstrs:
+        e_ref = {"toa": 0.0, "boa": 0.0, "flux": 0.0}
+        e_eq = 0.0
+        for c in cases:
+            inp = c["inputs"]
+            s = solve(layers_from_components(inp["layers"]), mu0=inp["mu0"],
+                      view_mu=inp["view_mu"], view_dphi_deg=inp["view_dphi_deg"],
+                      albedo=inp["surface"]["albedo"], nstr=n)
+            o = c["outputs"]
+            e_ref["toa"] = max(e_ref["toa"], _rel(s.toa_up_reflectance, o["toa_up_reflectance"]))
+            e_ref["boa"] = max(e_ref["boa"], _rel(s.boa_down_diffuse_I, o["boa_down_diffuse_I"]))
+            f = o["fluxes"]
+            e_ref["flux"] = max(e_ref["flux"], _rel(
+                [s.toa_up, s.boa_diffuse_down], [f["toa"]["up"], f["boa"]["diffuse_down"]]))
+            eq = o["outputs_by_nstr"][str(n)]
+            e_eq = max(e_eq, _rel(s.toa_up_I, eq["toa_up_I"]),
+                       _rel(s.boa_down_diffuse_I, eq["boa_down_diffuse_I"]))
+        rows.append((n, e_ref["toa"], e_ref["boa"], e_ref["flux"], e_eq))
+        print(f"nstr {n:3d}: vs DISORT-128 TOA {e_ref['toa']:.1e} BOA {e_ref['boa']:.1e} "
+              f"flux {e_ref['flux']:.1e} | vs DISORT same nstr {e_eq:.1e}", flush=True)
+    return rows, len(cases)
+
+
+def _median_time(fn, args, reps):
+    jax.block_until_ready(fn(*args))  # compile
+    jax.block_until_ready(fn(*args))
+    ts = []
+    for _ in range(reps):
+        t = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        ts.append(time.perf_counter() - t)
+    return statistics.median(ts)
+
+
+def _one_layer(nstr):
+    def f(tau, mu0, albedo):
+        lay = Layers(tau[None], jnp.ones((1,)), phase=Rayleigh())
+        s = solve(lay, mu0=mu0, view_mu=VIEW_MU, view_dphi_deg=DPHI, albedo=albedo, nstr=nstr)
+        return s
+    return f
+
+
+def _forty_layers(nstr):
+    def f(lay, mu0, albedo):
+        return solve(lay, mu0=mu0, view_mu=VIEW_MU, view_dphi_deg=DPHI, albedo=albedo, nstr=nstr)
+    return f
+
+
+def _forty_layer_columns(wavelengths):
+    """Layers built eagerly (their checks run once, not as callbacks in every solve), stacked."""
+    uniq = sorted(set(float(w) for w in np.asarray(wavelengths)))
+    built = {w: Atmosphere().layers(w) for w in uniq}
+    cols = [built[float(w)] for w in np.asarray(wavelengths)]
+    return jax.tree_util.tree_map(lambda *x: jnp.stack(x), *cols), built[550.0 if 550.0 in built
+                                                                          else uniq[0]]
+
+
+def _scalar(s):
+    return (jnp.sum(s.toa_up_reflectance) + jnp.sum(s.boa_down_diffuse_I) + s.toa_up
+            + s.S_bottom + s.T_mu0_total)
+
+
+def speed_table(nstrs_1, nstrs_40, reps):
+    pyd = {}
+    if SHARED_TIMING.exists():
+        with open(SHARED_TIMING, encoding="utf-8") as fh:
+            summ = json.load(fh)["summary_median_s"]
+        pyd["1"] = summ["a_rayleigh_1layer_tau0.25 | intensities_12mu_x_3dphi_2levels | accur=0"]
+        pyd["40"] = summ["d_earthlike_40layers_550nm | intensities_12mu_x_3dphi_2levels | accur=0"]
+    rows = []
+    wl = jnp.repeat(jnp.linspace(400.0, 700.0, 16), 4)  # includes 550 nm
+    mu0s = jnp.tile(jnp.array([0.3, 0.5, 0.7, 0.9]), 16)
+    alb = jnp.full((64,), 0.25)
+    cols40, one40 = _forty_layer_columns(wl) if nstrs_40 else (None, None)
+    for nl, nstrs, make, x0, xs in (
+            ("1", nstrs_1, _one_layer, jnp.array(0.25), jnp.linspace(0.05, 1.0, 64)),
+            ("40", nstrs_40, _forty_layers, one40, cols40)):
+        for n in nstrs:
+            f = make(n)
+            single = jax.jit(f)
+            t1 = _median_time(single, (x0, jnp.array(0.6), jnp.array(0.25)), reps)
+            batched = jax.jit(jax.vmap(f))
+            tb = _median_time(batched, (xs, mu0s, alb), max(3, reps // 3))
+            if nl == "1":
+                g = jax.jit(jax.vmap(jax.grad(lambda t, m, a, f=f: _scalar(f(t, m, a)),
+                                              argnums=(0, 2))))
+            else:
+                def loss(lay, m, a, f=f):
+                    return _scalar(f(lay, m, a))
+                g = jax.jit(jax.vmap(jax.grad(loss, argnums=(0, 2))))  # all layer leaves, albedo
+            tg = _median_time(g, (xs, mu0s, alb), max(3, reps // 3))
+            p = pyd.get(nl, {}).get(str(n))
+            rows.append((nl, n, t1, tb / 64, tg / tb, p))
+            ps = f"{p:.1e}" if p else "n/a"
+            sp = f"{p / (tb / 64):.1f}x" if p else "n/a"
+            print(f"{nl:>2} layers nstr {n:3d}: single {t1:.2e} s, batched {tb / 64:.2e} s/solve "
+                  f"(64 in {tb:.3f} s), grad/forward {tg / tb:.2f}; pydisort {ps} s -> "
+                  f"speed-up {sp}", flush=True)
+    return rows
+
+
+def machine():
+    try:
+        cpu = subprocess.run(["lscpu"], capture_output=True, text=True).stdout
+        model = [ln.split(":", 1)[1].strip() for ln in cpu.splitlines()
+                 if ln.startswith("Model name")]
+    except OSError:
+        model = []
+    import os
+
+    return (f"{platform.machine()}, {model[0] if model else 'unknown CPU'}, "
+            f"{os.cpu_count()} CPUs visible, jax {jax.__version__} on {jax.default_backend()}, "
+            f"float64")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="pmastro bench planeparallel", description=__doc__)
+    ap.add_argument("--all-cases", action="store_true", help="error table over all 69 cases")
+    ap.add_argument("--nstr-error", default="8,16,32,64")
+    ap.add_argument("--nstr-1", default="8,16,32,64")
+    ap.add_argument("--nstr-40", default="8,16,32")
+    ap.add_argument("--reps", type=int, default=9)
+    ap.add_argument("--write", help="append the tables as Markdown to this file")
+    args = ap.parse_args(argv)
+    ints = lambda s: [int(x) for x in s.split(",") if x]
+    stamp = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
+    print(f"# pmastro.planeparallel benchmark, {stamp}\n# {machine()}", flush=True)
+    err, ncase = error_table(ints(args.nstr_error), args.all_cases)
+    spd = speed_table(ints(args.nstr_1), ints(args.nstr_40), args.reps)
+    if args.write:
+        lines = [f"\n## Run of {stamp}\n", f"Machine: {machine()}.\n",
+                 f"### Error against DISORT ({ncase} cases; max relative error over the 6x3 view "
+                 f"grid and fluxes)\n",
+                 "| nstr | TOA reflectance vs DISORT nstr=128 | BOA diffuse I vs 128 "
+                 "| fluxes vs 128 | intensities vs DISORT at same nstr |",
+                 "| --- | --- | --- | --- | --- |"]
+        lines += [f"| {n} | {a:.1e} | {b:.1e} | {c:.1e} | {d:.1e} |" for n, a, b, c, d in err]
+        lines += ["", "### Speed (median wall time; one solve = 6 mu x 3 dphi at TOA and BOA, "
+                  "fluxes, atmospheric-correction terms)\n",
+                  "| layers | nstr | single [s] | batched, per solve [s] (64 = 16 wavelengths x "
+                  "4 mu0) | gradient / forward (batched) | pydisort [s] (timing.json) | "
+                  "speed-up batched vs pydisort |",
+                  "| --- | --- | --- | --- | --- | --- | --- |"]
+        for nl, n, t1, tb, gr, p in spd:
+            lines.append(f"| {nl} | {n} | {t1:.2e} | {tb:.2e} | {gr:.2f} | "
+                         f"{p:.1e} | {p / tb:.1f}x |" if p else
+                         f"| {nl} | {n} | {t1:.2e} | {tb:.2e} | {gr:.2f} | n/a | n/a |")
+        with open(args.write, "a", encoding="utf-8") as fh:
+            fh.write("\n".join(lines) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

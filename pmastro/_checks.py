@@ -117,3 +117,11 @@ def check_bounds(name: str, bounds):
 def check_wavelengths(name: str, wavelength_nm):
     w = as_float_array(name, wavelength_nm, ndim=(0, 1))
     return check_positive(name, w)
+
+
+def as_vec3(name: str, v):
+    """A finite 3-vector (position, direction, Euler angles)."""
+    a = check_finite(name, as_float_array(name, v, ndim=1))
+    if a.shape != (3,):
+        raise ValueError(f"{name} must have 3 components, got shape {tuple(a.shape)}.")
+    return a

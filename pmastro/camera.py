@@ -14,14 +14,8 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
-from ._checks import as_float_array, check_finite, check_open_range, check_positive
-
-
-def _vec3(name, v):
-    a = check_finite(name, as_float_array(name, v, ndim=1))
-    if a.shape != (3,):
-        raise ValueError(f"{name} must have 3 components, got shape {tuple(a.shape)}.")
-    return a
+from ._checks import as_float_array, check_open_range, check_positive
+from ._checks import as_vec3 as _vec3
 
 
 def _size(name, n):

@@ -10,14 +10,8 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from ._checks import as_float_array, check_finite, check_nonnegative
-
-
-def _vec3(name, v):
-    a = check_finite(name, as_float_array(name, v, ndim=1))
-    if a.shape != (3,):
-        raise ValueError(f"{name} must have 3 components, got shape {tuple(a.shape)}.")
-    return a
+from ._checks import as_float_array, check_nonnegative
+from ._checks import as_vec3 as _vec3
 
 
 def _spectrum(name, v):

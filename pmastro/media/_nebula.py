@@ -7,10 +7,10 @@ import jax.numpy as jnp
 from .._checks import (
     as_float_array,
     check_bounds,
-    check_finite,
     check_nonnegative,
     check_positive,
 )
+from .._checks import as_vec3 as _vec3
 from ..optics import Species
 from ._base import AbstractDensityMedium, inside_box
 from ._radial import gaussian_profile_range, radius_range, safe_norm
@@ -32,11 +32,6 @@ def rotation_zyz(angles):
     return rz(a) @ ry @ rz(c)
 
 
-def _vec3(name, v):
-    a = check_finite(name, as_float_array(name, v, ndim=1))
-    if a.shape != (3,):
-        raise ValueError(f"{name} must have 3 components, got shape {tuple(a.shape)}.")
-    return a
 
 
 def _scalar_pos(name, v):

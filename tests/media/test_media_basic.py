@@ -91,8 +91,10 @@ def test_analytic_majorant_bounds(medium):
         assert float(t0) < float(tn) <= float(t1) or float(t1) == float(t0)
         ts = jnp.linspace(t0, tn, 400)
         sig = jax.vmap(lambda s, o=o, di=di: medium.sigma_t(o + s * di))(ts)
-        assert np.all(np.asarray(sig) <= np.asarray(maj) * (1 + 1e-6) + 1e-300)
-        assert np.all(np.asarray(sig) >= np.asarray(mino) * (1 - 1e-6) - 1e-300)
+        # float32: the bound and the field round differently (relative ~1e-5 observed)
+        rel = 1e-6 if X64 else 1e-4
+        assert np.all(np.asarray(sig) <= np.asarray(maj) * (1 + rel) + 1e-300)
+        assert np.all(np.asarray(sig) >= np.asarray(mino) * (1 - rel) - 1e-300)
 
 
 def test_particles_exact_optical_depth_matches_quadrature():

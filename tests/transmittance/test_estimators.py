@@ -68,7 +68,7 @@ def test_trackers_unbiased(name, est):
     T = np.asarray(res.T[:, 0])
     assert not np.any(np.asarray(res.truncated))
     se = max(T.std(ddof=1), 1e-12) / np.sqrt(N_MC)
-    assert abs(T.mean() - ref) < K_SIGMA * se + 1e-9, (T.mean(), ref, se)
+    assert abs(T.mean() - ref) < K_SIGMA * se + (1e-9 if X64 else 1e-6), (T.mean(), ref, se)
 
 
 def test_residual_tracking_is_exact_and_free_in_homogeneous_medium():

@@ -133,11 +133,53 @@ def plot(path, pts_ss, pts_mc, mpts):
         fig.savefig(tmp, dpi=110, format="png")
 
 
+def physics_cost():
+    """A scene pays only for its physics: the same cube rendered as (a) an emitter without
+    scattering (no shadow rays), (b) a homogeneous scatterer (closed-form optical depths),
+    (c) the identical medium given as a 64^3 grid of ones (quadrature + shadow marches)."""
+    from ..integrators import EmissionAbsorption
+
+    box = [[-1.0] * 3, [1.0] * 3]
+    cam = Perspective([0, 0, 4.0], [0, 0, 0.0], [0, 1, 0], 30.0, 128, 128)
+    light = PointLight([0.0, 0.0, 0.0], 10.0)
+    cases = [
+        ("emitter, no scattering", Scene(media.Homogeneous(2.0, emission=1.0, bounds=box),
+                                         light), SingleScattering(128)),
+        ("emitter, EmissionAbsorption", Scene(media.Homogeneous(2.0, emission=1.0, bounds=box)),
+         EmissionAbsorption(128)),
+        ("homogeneous scatterer (closed forms)",
+         Scene(media.Homogeneous(2.0, 0.8, phase.Isotropic(), bounds=box), light),
+         SingleScattering(128)),
+        ("same medium as a 64^3 grid, shadow cache",
+         Scene(media.Grid(np.ones((64, 64, 64)), box, sigma_t=2.0, albedo=0.8,
+                          phase=phase.Isotropic()), light), SingleScattering(128)),
+        ("same medium as a 64^3 grid, 64-step shadow marches",
+         Scene(media.Grid(np.ones((64, 64, 64)), box, sigma_t=2.0, albedo=0.8,
+                          phase=phase.Isotropic()), light),
+         SingleScattering(128, light_cache=None)),
+    ]
+    rows = []
+    for label, scene, integ in cases:
+        _, cpu, wall = _timed(lambda scene=scene, integ=integ: render(scene, cam, integ, spp=4))
+        rows.append([label, wall, cpu])
+    return markdown_table(["128x128, 4 spp, 128 nodes per ray", "wall s", "CPU s"], rows)
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="pmastro bench render", description=__doc__)
+    p.add_argument("--cost-only", action="store_true",
+                   help="only the 'a scene pays only for its physics' table")
     p.add_argument("--quick", action="store_true")
     p.add_argument("--out", help="write the tables to this Markdown file (plot beside it)")
     a = p.parse_args(argv)
+    if a.cost_only:
+        text = (f"### A scene pays only for its physics\n\nMachine: {machine_description()}\n"
+                f"Command: `pmastro bench render --cost-only`\n\n{physics_cost()}\n")
+        print(text)
+        if a.out:
+            with open(a.out, "a") as f:  # appended to the main results file
+                f.write("\n" + text)
+        return 0
     lines, table, mtab, pss, pmc, mpts = bench(a.quick)
     text = (f"## Rendering: nebula-shell, speed against error\n\nMachine: {machine_description()}"
             f"\nCommand: `pmastro bench render{' --quick' if a.quick else ''}`\n\n"

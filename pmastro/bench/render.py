@@ -176,9 +176,12 @@ def main(argv=None) -> int:
         text = (f"### A scene pays only for its physics\n\nMachine: {machine_description()}\n"
                 f"Command: `pmastro bench render --cost-only`\n\n{physics_cost()}\n")
         print(text)
-        if a.out:
-            with open(a.out, "a") as f:  # appended to the main results file
-                f.write("\n" + text)
+        if a.out:  # appended to the main results file, atomically
+            from ..io import atomic_write
+
+            old = Path(a.out).read_text() if Path(a.out).exists() else ""
+            with atomic_write(a.out, "w") as f:
+                f.write(old + "\n" + text)
         return 0
     lines, table, mtab, pss, pmc, mpts = bench(a.quick)
     text = (f"## Rendering: nebula-shell, speed against error\n\nMachine: {machine_description()}"

@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._rng import _pcg, seed_from_key, uniform
-from ..geometry import direction_from_cos, orthonormal_basis
+from ..geometry import direction_from_cos
 from ..transmittance._tracking import track
 from ._base import AbstractIntegrator, ray_offset, surface_distance
 
@@ -124,7 +124,6 @@ class PathTracer(AbstractIntegrator):
         def start_segment(s: _P) -> _P:
             t_surf = surface_distance(scene, s.x, s.d)
             if medium is None:
-                t0 = t1 = jnp.minimum(t_surf, _BIG)
                 t0 = jnp.zeros((), dtype)
                 t1 = jnp.zeros((), dtype)
                 end, mu = t1, jnp.zeros((), dtype)
@@ -138,7 +137,7 @@ class PathTracer(AbstractIntegrator):
                               hits_surface=jnp.isfinite(t_surf) & (t_surf >= t1),
                               new_segment=jnp.array(False))
 
-        def finish_segment(s: _P, t_surf_hit):
+        def finish_segment(s: _P):
             """The flight left the medium: hit the surface or escape."""
             L = s.L
             if env is not None:
@@ -167,8 +166,8 @@ class PathTracer(AbstractIntegrator):
                               new_segment=jnp.array(True))
 
         def body(s: _P) -> _P:
-            s = jax.lax.cond(s.new_segment, start_segment, lambda q: q, s) if False else \
-                jax.tree_util.tree_map(lambda a, b: jnp.where(s.new_segment, a, b),
+            # (a select, not a cond: under vmap a cond runs both branches anyway)
+            s = jax.tree_util.tree_map(lambda a, b: jnp.where(s.new_segment, a, b),
                                        start_segment(s), s)
             has_mu = s.mu > 0
             dt = -jnp.log(u(s, 0)) / jnp.where(has_mu, s.mu, 1.0)
@@ -231,7 +230,7 @@ class PathTracer(AbstractIntegrator):
                     lambda a, b: jnp.where(scatter, a, b), scattered, nulled)
             else:
                 collided = s
-            finished = finish_segment(s, None)
+            finished = finish_segment(s)
             out = jax.tree_util.tree_map(
                 lambda f, c, k: jnp.where(seg_done, f, jnp.where(crosses, c, k)),
                 finished, crossed, collided)
@@ -253,5 +252,3 @@ class SingleScatteringMC(PathTracer):
         super().__init__(1, rr_depth=10**6, max_events=max_events,
                          shadow_max_events=shadow_max_events)
 
-
-_ = orthonormal_basis

@@ -8,13 +8,16 @@ Method (Stamnes & Swanson 1981; Stamnes & Conklin 1984; Stamnes et al. 1988, "DI
   ``w' = w (1 - f) / (1 - w f)``, ``chi'_l = (chi_l - f) / (1 - f)`` for l < nstr.
 - Per layer and mode, the homogeneous solution from the reduced eigenproblem of size nstr/2,
   ``(alpha + beta)(alpha - beta) S = k^2 S``. It is symmetrised: with ``T = W M^-1``,
-  ``P = T^1/2 E+ T^1/2 = L L^T`` (Cholesky) and ``R = T^1/2 E- T^1/2`` the matrix ``L^T R L`` is
-  symmetric positive definite and has the eigenvalues k^2, so ``jnp.linalg.eigh`` gives them with
-  a gradient. The odd part ``(alpha - beta) S / k`` is taken as ``k (alpha + beta)^-1 S``, which
+  ``P = T^1/2 E+ T^1/2 = S S`` (S = P^1/2 from ``eigh``) and ``R = T^1/2 E- T^1/2`` the matrix
+  ``S R S`` is symmetric positive definite and has the eigenvalues k^2, so ``jnp.linalg.eigh``
+  gives them with a gradient. (Not Cholesky and triangular solves: see ``pmastro._linalg`` for
+  the jaxlib 0.10 deadlock of concurrent batched LAPACK calls that this avoids.)
+  The odd part ``(alpha - beta) S / k`` is taken as ``k (alpha + beta)^-1 S``, which
   has no cancellation as k -> 0 (conservative scattering).
 - Scaled solutions (exponentials that only decay inside their layer), so thick layers neither
   overflow nor lose precision; boundary and continuity conditions form a block-tridiagonal system
-  (blocks of size nstr), solved by block elimination in a ``lax.scan``.
+  (blocks of size nstr), solved by block elimination in a ``lax.scan`` (LU with partial pivoting
+  in plain JAX, ``pmastro._linalg.solve``).
 - Particular solution for the beam in the eigenbasis, ``1 / (mu0^2 k^2 - 1)``. Where mu0 comes
   within a relative 1e-5 of 1/k (the beam-eigenvalue coincidence) mu0 is moved by 2e-5 in that
   layer and mode only, as DISORT moves it by hand (its fatal error); the error this makes is
@@ -34,9 +37,9 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-import jax.scipy.linalg as jsl
 import numpy as np
 
+from .._linalg import solve, sqrt_spd
 from ._math import assoc_legendre, double_gauss, exp_diff_ratio, legendre, phi1, xi_ims
 
 SSA_GUARD = 1e-8  # w' -> w' (1 - SSA_GUARD)
@@ -62,16 +65,17 @@ def _mode_layer_eigen(omega, gprime, ylm_q, parity, mu_q, w_q):
     t = jnp.sqrt(w_q / mu_q)
     p = t[:, None] * e_plus * t[None, :]
     r = t[:, None] * e_minus * t[None, :]
-    lc = jnp.linalg.cholesky(0.5 * (p + p.T))
-    cmat = lc.T @ r @ lc
+    # P = S S with S symmetric (S = P^1/2); C = S R S has the eigenvalues k^2 of P R
+    lc, lc_inv = sqrt_spd(0.5 * (p + p.T))
+    cmat = lc @ r @ lc
     ev, yv = jnp.linalg.eigh(0.5 * (cmat + cmat.T))
     k = jnp.sqrt(jnp.maximum(ev, 1e-300))
     u = 1.0 / jnp.sqrt(w_q * mu_q)
     s = u[:, None] * (lc @ yv)
-    q = u[:, None] * jsl.solve_triangular(lc.T, yv, lower=False)
+    q = u[:, None] * (lc_inv @ yv)
     a = 0.5 * (s - k[None, :] * q)
     b = 0.5 * (s + k[None, :] * q)
-    return a, b, k, (s, lc, yv, e_plus, e_minus)
+    return a, b, k, (s, lc_inv, yv, e_plus, e_minus)
 
 
 def _mode_layer_particular(omega, gprime, ylm_q, ylm_0, parity, mu_q, w_q, mu0, k, aux, m0):
@@ -79,7 +83,7 @@ def _mode_layer_particular(omega, gprime, ylm_q, ylm_0, parity, mu_q, w_q, mu0, 
     beam intensity at the layer top. Returns ``z_plus, z_minus`` (N,), ``mu0e`` and the source
     coefficients ``x0 = c_l * Lambda_l^m(mu0) * w / (4 pi) * (2 - delta_m0)`` used for user angles.
     """
-    s, lc, yv, e_plus, e_minus = aux
+    s, lc_inv, yv, e_plus, e_minus = aux
     u = 1.0 / jnp.sqrt(w_q * mu_q)
     n_l = gprime.shape[0]
     c = (2.0 * jnp.arange(n_l) + 1.0) * gprime
@@ -93,8 +97,8 @@ def _mode_layer_particular(omega, gprime, ylm_q, ylm_0, parity, mu_q, w_q, mu0, 
     xd = x_plus - x_minus
     # rhs = mu0^2 (alpha + beta) M^-1 Xs - mu0 M^-1 Xd, alpha + beta = M^-1 E+ W
     rhs = mu0e**2 / mu_q * (e_plus @ (w_q / mu_q * xs)) - mu0e / mu_q * xd
-    # eigenbasis of Pi: V = U L Y, V^-1 = Y^T L^-1 U^-1
-    coeff = yv.T @ jsl.solve_triangular(lc, rhs / u, lower=True)
+    # eigenbasis of Pi: V = U S Y, V^-1 = Y^T S^-1 U^-1
+    coeff = yv.T @ (lc_inv @ (rhs / u))
     zs = s @ (coeff / (mu0e**2 * k**2 - 1.0))
     zd = mu0e / mu_q * (xs - e_minus @ (w_q * zs))
     return 0.5 * (zs + zd), 0.5 * (zs - zd), mu0e, x0
@@ -111,7 +115,7 @@ def _block_tridiag_solve(lower, diag, upper, rhs):
         lo, di, up, rh = inp
         dmod = di - lo @ dprev_inv_u
         ymod = rh - lo @ yprev
-        sol = jnp.linalg.solve(dmod, jnp.concatenate([up, ymod], axis=-1))
+        sol = solve(dmod, jnp.concatenate([up, ymod], axis=-1))
         nb = up.shape[-1]
         return (sol[:, :nb], sol[:, nb:]), (sol[:, :nb], sol[:, nb:])
 

@@ -17,69 +17,35 @@ import jax
 import jax.numpy as jnp
 
 
-def _lu_factor(a):
-    """LU with partial pivoting of one (n, n) matrix: packed LU and the row permutation."""
+def _gauss_jordan(a, b):
+    """``a^-1 b`` by Gauss-Jordan elimination with partial pivoting on ``[a | b]``: one loop of
+    n steps (a separate LU and two triangular sweeps cost 3n steps, and XLA's per-iteration
+    overhead dominates at these sizes: measured 4x slower at n = 16, 2x at n = 32)."""
     n = a.shape[-1]
     rows = jnp.arange(n)
+    m = jnp.concatenate([a, b], axis=-1)
 
-    def step(j, carry):
-        lu, perm = carry
-        col = jnp.where(rows >= j, jnp.abs(lu[:, j]), -1.0)
-        p = jnp.argmax(col)
-        # swap rows j and p
-        rj, rp = lu[j], lu[p]
-        lu = lu.at[j].set(rp).at[p].set(rj)
-        pj, pp = perm[j], perm[p]
-        perm = perm.at[j].set(pp).at[p].set(pj)
-        piv = lu[j, j]
-        below = rows > j
-        mult = jnp.where(below, lu[:, j] / piv, 0.0)
-        upd = jnp.where(below[:, None] & (rows > j)[None, :], mult[:, None] * lu[j][None, :], 0.0)
-        lu = lu - upd
-        lu = lu.at[:, j].set(jnp.where(below, mult, lu[:, j]))
-        return lu, perm
+    def step(j, m):
+        p = jnp.argmax(jnp.where(rows >= j, jnp.abs(m[:, j]), -1.0))
+        rj, rp = m[j], m[p]
+        m = m.at[j].set(rp).at[p].set(rj)
+        piv = m[j] / m[j, j]
+        f = jnp.where(rows == j, 0.0, m[:, j])
+        return (m - f[:, None] * piv[None, :]).at[j].set(piv)
 
-    return jax.lax.fori_loop(0, n, step, (a, rows))
-
-
-def _lu_solve(lu, perm, b, trans: bool):
-    """Solve A x = b (or A^T x = b) from the packed factors; b is (n, k)."""
-    n = lu.shape[-1]
-    rows = jnp.arange(n)
-    lower = jnp.where(rows[:, None] > rows[None, :], lu, 0.0) + jnp.eye(n, dtype=lu.dtype)
-    upper = jnp.where(rows[:, None] <= rows[None, :], lu, 0.0)
-
-    def fwd(mat, y, unit):  # solve mat y = rhs, mat lower triangular, in place on y
-        def body(i, y):
-            s = y[i] - jnp.where((rows < i)[:, None], mat[i][:, None] * y, 0.0).sum(0)
-            return y.at[i].set(s if unit else s / mat[i, i])
-        return jax.lax.fori_loop(0, n, body, y)
-
-    def bwd(mat, y, unit):  # mat upper triangular
-        def body(t, y):
-            i = n - 1 - t
-            s = y[i] - jnp.where((rows > i)[:, None], mat[i][:, None] * y, 0.0).sum(0)
-            return y.at[i].set(s if unit else s / mat[i, i])
-        return jax.lax.fori_loop(0, n, body, y)
-
-    if not trans:  # P A = L U: A x = b <=> L U x = P b
-        y = fwd(lower, b[perm], True)
-        return bwd(upper, y, False)
-    # A^T x = b <=> U^T L^T P x = b
-    y = fwd(upper.T, b, False)
-    z = bwd(lower.T, y, True)
-    return jnp.zeros_like(z).at[perm].set(z)
+    return jax.lax.fori_loop(0, n, step, m)[:, n:]
 
 
 def solve(a, b):
-    """``a^-1 b`` for one square ``a`` (n, n) and ``b`` (n, k), LU with partial pivoting in
-    plain JAX; vmappable, and differentiable in both arguments by implicit differentiation
-    (``lax.custom_linear_solve``: the backward pass is one transposed solve, no stored loop)."""
-    lu, perm = _lu_factor(jax.lax.stop_gradient(a))
+    """``a^-1 b`` for one square ``a`` (n, n) and ``b`` (n, k): Gauss-Jordan with partial
+    pivoting in plain JAX; vmappable, and differentiable in both arguments by implicit
+    differentiation (``lax.custom_linear_solve``: the backward pass is one solve with ``a^T``,
+    nothing stored per elimination step)."""
+    a0 = jax.lax.stop_gradient(a)
     return jax.lax.custom_linear_solve(
         lambda x: a @ x, b,
-        solve=lambda _, rhs: _lu_solve(lu, perm, rhs, False),
-        transpose_solve=lambda _, rhs: _lu_solve(lu, perm, rhs, True))
+        solve=lambda _, rhs: _gauss_jordan(a0, rhs),
+        transpose_solve=lambda _, rhs: _gauss_jordan(a0.T, rhs))
 
 
 def sqrt_spd(p):

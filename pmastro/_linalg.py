@@ -6,9 +6,12 @@ batch is done (``jax::ParallelBatchMap``). When the thunk executor runs as many 
 thunks at once as the pool has threads (2 on a 2-core machine), every pool thread waits for work
 that no free thread is left to run: the program deadlocks inside ``block_until_ready`` (seen
 here with gdb: two threads in ``lapack_dtrsm_ffi -> ParallelBatchMap -> BlockingCounter::Wait``;
-``--xla_cpu_multi_thread_eigen=false`` does not help). The plane-parallel solver therefore uses
-only the two helpers below, written in plain ``jax.numpy`` (no custom calls), plus
-``jnp.linalg.eigh`` calls that depend on one another and so never run concurrently.
+``--xla_cpu_multi_thread_eigen=false`` does not help). Within one program the plane-parallel
+solver therefore uses only the two helpers below, written in plain ``jax.numpy`` (no custom
+calls), plus ``jnp.linalg.eigh`` calls that depend on one another and so never run
+concurrently. Several devices sharing one host pool (forced CPU host devices) still ran four
+``dsyevd`` at once and hung the same way, so pyproject.toml also pins jax below 0.10 (the path
+exists from 0.10.0 and is compiled out of open-source builds from 0.11.1).
 """
 
 from __future__ import annotations

@@ -44,7 +44,29 @@ def main(argv=None) -> int:
     p.add_argument("--spp", type=int, help="override [render].spp")
     p.add_argument("--x64", action="store_true", help="render in float64")
     p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--checkpoint", help="save the running sum after every progressive pass to "
+                   "this .npz (atomic); with --resume, continue from it")
+    p.add_argument("--resume", action="store_true",
+                   help="continue an interrupted render from --checkpoint")
+    p.add_argument("--devices", help="shard row batches over devices: 'all' or a count")
     a = p.parse_args(argv)
+    if a.resume and not a.checkpoint:
+        print("pmastro render: --resume needs --checkpoint FILE", file=sys.stderr)
+        return 2
+    if a.checkpoint and Path(a.checkpoint).exists() and not a.resume:
+        print(f"pmastro render: checkpoint {a.checkpoint} exists; pass --resume to continue it "
+              "or delete it to start over", file=sys.stderr)
+        return 2
+    devices = None
+    if a.devices is not None:
+        if a.devices == "all":
+            devices = "all"
+        elif a.devices.isdigit() and int(a.devices) >= 1:
+            devices = int(a.devices)
+        else:
+            print(f"pmastro render: --devices={a.devices!r}: allowed 'all' or a count >= 1",
+                  file=sys.stderr)
+            return 2
     import jax
 
     if a.x64:
@@ -67,10 +89,32 @@ def main(argv=None) -> int:
         out = out.with_name(out.name + ".exr")
     if not out.parent.exists():
         out.parent.mkdir(parents=True)
+    import hashlib
+    import signal
+
+    src = Path(a.spec).read_bytes() if a.spec else S.DEFAULT_SPEC.encode()
+    fp = hashlib.sha256(src).hexdigest() + f" x64={a.x64}"
+
+    def _term(signum, frame):  # SIGTERM like Ctrl-C: stop; completed passes are checkpointed
+        raise KeyboardInterrupt
+
+    old = signal.signal(signal.SIGTERM, _term)
     t0 = time.perf_counter()
-    img = render(job.scene, job.camera, job.integrator, spp=job.spp,
-                 key=jax.random.key(job.seed), passes=job.passes,
-                 progress=not a.no_progress)
+    try:
+        img = render(job.scene, job.camera, job.integrator, spp=job.spp,
+                     key=jax.random.key(job.seed), passes=job.passes,
+                     progress=not a.no_progress, devices=devices, checkpoint=a.checkpoint,
+                     fingerprint=fp)
+    except KeyboardInterrupt:
+        msg = (f"; completed passes are in {a.checkpoint}, continue with --resume"
+               if a.checkpoint else "")
+        print(f"pmastro render: interrupted, nothing written{msg}", file=sys.stderr)
+        return 130
+    except ValueError as e:
+        print(f"pmastro render: {e}", file=sys.stderr)
+        return 2
+    finally:
+        signal.signal(signal.SIGTERM, old)
     elapsed = time.perf_counter() - t0
     if not np.all(np.isfinite(img)):
         bad = int(np.sum(~np.isfinite(img)))

@@ -12,7 +12,7 @@ from pmastro.cli import main as cli_main
 from pmastro.io import read_spectral_exr
 
 ROOT = Path(__file__).parents[2]
-MODELS = sorted((ROOT / "models").glob("*/*.toml"))
+MODELS = sorted(p for p in (ROOT / "models").glob("*/*.toml") if p.parent.name != "sensors")
 
 MINI = """
 [scene]
@@ -103,3 +103,60 @@ def test_cli_bad_spec_exits_2_without_traceback_and_writes_nothing(tmp_path):
     assert r.returncode == 2
     assert "Traceback" not in r.stderr and "camera.type" in r.stderr
     assert not out.exists() and list(tmp_path.iterdir()) == [f]
+
+
+PT_SPEC = MINI.replace("spp = 1\nsteps = 16",
+                       'method = "path-tracing"\nspp = 16\npasses = 8\nseed = 3')
+
+
+def _passes_done(path):
+    try:
+        with np.load(path) as z:
+            return int(z["passes_done"])
+    except (OSError, ValueError, KeyError, EOFError):
+        return 0
+
+
+def _run_until_pass(args, ckpt, sig, at_least):
+    import signal
+    import time
+
+    p = subprocess.Popen([sys.executable, "-m", "pmastro", "render", *args], text=True,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    t0 = time.monotonic()
+    while p.poll() is None and _passes_done(ckpt) < at_least and time.monotonic() - t0 < 300:
+        time.sleep(0.02)
+    done = _passes_done(ckpt)
+    p.send_signal(getattr(signal, sig))
+    out, err = p.communicate(timeout=120)
+    return p.returncode, done, err
+
+
+def test_render_kill_and_resume_equals_uninterrupted(tmp_path):
+    """SIGTERM (clean stop) and SIGKILL (a crash) mid-render, then --resume: the image equals an
+    uninterrupted render with the same seed, bit for bit (no lost or repeated pass)."""
+    f = tmp_path / "pt.toml"
+    f.write_text(PT_SPEC)
+    full = tmp_path / "full.npy"  # the uninterrupted run, as a user runs it (float32)
+    r = subprocess.run([sys.executable, "-m", "pmastro", "render", str(f), "-o", str(full),
+                        "--no-progress"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    ck = tmp_path / "run.ckpt.npz"
+    part = tmp_path / "part.npy"
+    base = [str(f), "-o", str(part), "--no-progress", "--checkpoint", str(ck)]
+    rc, done, err = _run_until_pass(base, ck, "SIGTERM", 1)
+    assert 1 <= done < 8, (done, err)
+    assert rc == 130 and "--resume" in err and "Traceback" not in err, (rc, err)
+    assert not part.exists()
+    rc, done2, err = _run_until_pass(base + ["--resume"], ck, "SIGKILL", done + 1)
+    assert rc == -9 and done < done2 < 8, (rc, done, done2, err)
+    assert not part.exists()
+    # refuses to silently restart over an existing checkpoint
+    assert cli_main(["render", *base]) == 2
+    # a checkpoint of another render (here: this process renders in float64) is refused
+    assert cli_main(["render", *base, "--resume"]) == 2
+    assert not part.exists()
+    r = subprocess.run([sys.executable, "-m", "pmastro", "render", *base, "--resume"],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    np.testing.assert_array_equal(np.load(part), np.load(full))

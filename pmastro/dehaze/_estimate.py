@@ -1,0 +1,230 @@
+"""The scene's atmosphere from the image: dark-object constraints across bands.
+
+Statistic: per band, the ``percentile``-th percentile (default 1 %) of the valid TOA
+reflectance after a ``smooth`` x ``smooth`` box mean (which divides the sensor noise by
+``smooth`` and keeps single noisy pixels from defining the darkest object). The darkest objects
+are assumed to have surface reflectance ``rho_dark ~ N(dark_rho_mean, dark_rho_sd^2)`` per band
+(from the sensor TOML), independent across bands. Marginalising rho_dark to first order, the
+likelihood of the dark statistic ``d_b`` is Gaussian::
+
+    d_b ~ N(F_b(m_b; AOD, alpha),  sigma_obs_b^2 + (dF_b/drho (m_b) sd_b)^2)
+
+with ``F_b`` the forward model of :mod:`._model` (through the lookup table). Priors:
+AOD550 ~ Uniform(aod_min, aod_max) and alpha ~ N(alpha_mean, alpha_sd^2) truncated to
+[alpha_min, alpha_max]. The MAP is found with optimistix (BFGS on unconstrained coordinates);
+the posterior is sampled with emcee (``vectorize=True``, jitted vmapped log-probability).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import emcee
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+from scipy import ndimage
+
+from ._model import Terms, TermsLUT
+from ._sensors import Band
+
+__all__ = ["Prior", "DarkStats", "dark_statistics", "AtmospherePosterior", "estimate_atmosphere",
+           "log_posterior", "terms_covariance"]
+
+
+@dataclasses.dataclass(frozen=True)
+class Prior:
+    aod_min: float = 0.0
+    aod_max: float = 1.5
+    alpha_mean: float = 1.3
+    alpha_sd: float = 0.5
+    alpha_min: float = -0.5
+    alpha_max: float = 3.0
+
+
+@dataclasses.dataclass(frozen=True)
+class DarkStats:
+    value: np.ndarray       # (nb,) dark-object TOA reflectance per band
+    sigma_obs: np.ndarray   # (nb,) its standard deviation from sensor noise
+    n_valid: int
+
+
+def dark_statistics(rho_toa, *, valid=None, noise_sd=0.0, percentile=1.0, smooth=3):
+    """Per-band dark-object statistic of a (bands, H, W) TOA image (NaN = nodata)."""
+    a = np.asarray(rho_toa, float)
+    if a.ndim != 3:
+        raise ValueError(f"rho_toa must be (bands, rows, cols), got shape {a.shape}.")
+    ok = np.all(np.isfinite(a), axis=0) if valid is None else (np.asarray(valid, bool)
+                                                             & np.all(np.isfinite(a), axis=0))
+    if smooth > 1:
+        okf = ndimage.uniform_filter(ok.astype(float), smooth, mode="nearest") > 1 - 1e-9
+        filled = np.where(ok[None], a, 0.0)
+        sm = np.stack([ndimage.uniform_filter(b, smooth, mode="nearest") for b in filled])
+    else:
+        okf, sm = ok, a
+    n = int(okf.sum())
+    if n < 100:
+        raise ValueError(f"only {n} valid pixels: too few to estimate the atmosphere "
+                         f"(need >= 100).")
+    vals = np.array([np.percentile(b[okf], percentile) for b in sm])
+    nsd = np.broadcast_to(np.asarray(noise_sd, float), vals.shape) / max(smooth, 1)
+    return DarkStats(value=vals, sigma_obs=np.array(nsd, float), n_valid=n)
+
+
+def log_posterior(theta, lut: TermsLUT, geometry, dark_value, sigma_obs, rho_mean, rho_sd,
+                  prior: Prior, use=None):
+    """Log posterior of theta = (AOD550, alpha); -inf outside the prior, never NaN."""
+    aod, alpha = theta[0], theta[1]
+    inside = ((aod > prior.aod_min) & (aod < prior.aod_max) & (alpha > prior.alpha_min)
+              & (alpha < prior.alpha_max) & (aod < lut.tau_max * 0.999))
+    aod_s = jnp.where(inside, aod, 0.1)
+    alpha_s = jnp.where(inside, alpha, 1.0)
+    t = lut.terms(aod_s, alpha_s, *geometry)
+    den = 1.0 - t.s * rho_mean
+    pred = t.path + t.t * rho_mean / den
+    dfdr = t.t / (den * den)
+    var = sigma_obs**2 + (dfdr * rho_sd) ** 2
+    terms = (dark_value - pred) ** 2 / var + jnp.log(2 * jnp.pi * var)
+    if use is not None:  # bands left out of the estimation (e.g. unmodelled gas absorption)
+        terms = jnp.where(use, terms, 0.0)
+    ll = -0.5 * jnp.sum(terms)
+    lp = -0.5 * ((alpha_s - prior.alpha_mean) / prior.alpha_sd) ** 2
+    return jnp.where(inside, ll + lp, -jnp.inf)
+
+
+@dataclasses.dataclass
+class AtmospherePosterior:
+    aod_550: float
+    aod_550_sd: float
+    angstrom_exponent: float
+    angstrom_exponent_sd: float
+    aod_interval_68: tuple[float, float]
+    aod_interval_95: tuple[float, float]
+    angstrom_interval_68: tuple[float, float]
+    angstrom_interval_95: tuple[float, float]
+    map_aod_550: float
+    map_angstrom_exponent: float
+    samples: np.ndarray          # (n, 2) posterior samples of (AOD550, alpha)
+    acceptance: float
+    terms: Terms                 # posterior-mean terms per band
+    terms_cov: np.ndarray        # (nb, 3, 3) posterior covariance of (path, T, S)
+    dark: DarkStats
+
+    def summary(self) -> dict:
+        r = lambda x: float(np.round(x, 6))
+        return {
+            "aod_550": r(self.aod_550), "aod_550_sd": r(self.aod_550_sd),
+            "aod_550_interval_68": [r(x) for x in self.aod_interval_68],
+            "aod_550_interval_95": [r(x) for x in self.aod_interval_95],
+            "angstrom_exponent": r(self.angstrom_exponent),
+            "angstrom_exponent_sd": r(self.angstrom_exponent_sd),
+            "angstrom_exponent_interval_68": [r(x) for x in self.angstrom_interval_68],
+            "angstrom_exponent_interval_95": [r(x) for x in self.angstrom_interval_95],
+            "map_aod_550": r(self.map_aod_550),
+            "map_angstrom_exponent": r(self.map_angstrom_exponent),
+            "n_posterior_samples": int(self.samples.shape[0]),
+            "emcee_acceptance": r(self.acceptance),
+            "dark_object_toa": [r(x) for x in self.dark.value],
+        }
+
+
+def _fit_map(logp, prior: Prior, lut: TermsLUT):
+    hi = min(prior.aod_max, 0.999 * lut.tau_max)
+    lo = prior.aod_min
+
+    def to_theta(z):
+        aod = lo + (hi - lo) * jax.nn.sigmoid(z[0])
+        alpha = prior.alpha_min + (prior.alpha_max - prior.alpha_min) * jax.nn.sigmoid(z[1])
+        return jnp.stack([aod, alpha])
+
+    def loss(z, _):
+        th = to_theta(z)
+        v = logp(th)
+        return -jnp.where(jnp.isfinite(v), v, -1e30)
+
+    best = None
+    # a coarse grid start: the dark-object likelihood can be multi-modal in (AOD, alpha)
+    grid = np.array([(a, b) for a in np.linspace(lo + 0.02, hi - 0.02, 12)
+                     for b in np.linspace(prior.alpha_mean - 1.5 * prior.alpha_sd,
+                                          prior.alpha_mean + 1.5 * prior.alpha_sd, 5)])
+    vals = np.asarray(jax.vmap(logp)(jnp.asarray(grid)))
+    th0 = grid[int(np.nanargmax(vals))]
+    frac = lambda x, a, b: np.clip((x - a) / (b - a), 1e-4, 1 - 1e-4)
+    z0 = jnp.asarray([np.log(frac(th0[0], lo, hi) / (1 - frac(th0[0], lo, hi))),
+                      np.log(frac(th0[1], prior.alpha_min, prior.alpha_max)
+                             / (1 - frac(th0[1], prior.alpha_min, prior.alpha_max)))])
+    solver = optx.BFGS(rtol=1e-8, atol=1e-8)
+    sol = optx.minimise(loss, solver, z0, max_steps=200, throw=False)
+    z = sol.value if bool(sol.result == optx.RESULTS.successful) else z0
+    best = np.asarray(to_theta(z))
+    if not np.isfinite(float(logp(jnp.asarray(best)))):
+        best = th0
+    return best, th0
+
+
+def estimate_atmosphere(rho_toa, lut: TermsLUT, bands: tuple[Band, ...], geometry, *,
+                        valid=None, noise_sd=0.002, prior: Prior | None = None,
+                        percentile=1.0, smooth=3, n_walkers=16, n_steps=600, n_burn=200,
+                        seed=0, dark: DarkStats | None = None,
+                        use=None) -> AtmospherePosterior:
+    """MAP (optimistix) then posterior (emcee) of (AOD550, alpha) from a (bands, H, W) image.
+
+    ``geometry`` = (sun zenith, view zenith, relative azimuth) [deg]; ``use`` (n_bands,) bool:
+    bands that enter the likelihood (default all)."""
+    prior = Prior() if prior is None else prior
+    if len(bands) != len(lut.band_names):
+        raise ValueError(f"{len(bands)} bands given for a table of {len(lut.band_names)}.")
+    if dark is None:
+        dark = dark_statistics(rho_toa, valid=valid, noise_sd=noise_sd, percentile=percentile,
+                               smooth=smooth)
+    f64 = lambda x: jnp.asarray(np.asarray(x, float))
+    geo = tuple(float(g) for g in geometry)
+    args = (f64(dark.value), f64(dark.sigma_obs), f64([b.dark_rho_mean for b in bands]),
+            f64([b.dark_rho_sd for b in bands]))
+    use = None if use is None else jnp.asarray(np.asarray(use, bool))
+    logp = eqx.filter_jit(lambda th: log_posterior(th, lut, geo, *args, prior, use))
+    theta_map, _ = _fit_map(logp, prior, lut)
+
+    logp_v = jax.jit(jax.vmap(lambda th: log_posterior(th, lut, geo, *args, prior, use)))
+    rng = np.random.default_rng(seed)
+    p0 = theta_map[None, :] + rng.normal(size=(n_walkers, 2)) * np.array([0.01, 0.05])
+    p0[:, 0] = np.clip(p0[:, 0], prior.aod_min + 1e-4, min(prior.aod_max, lut.tau_max) - 1e-3)
+    p0[:, 1] = np.clip(p0[:, 1], prior.alpha_min + 1e-3, prior.alpha_max - 1e-3)
+    sampler = emcee.EnsembleSampler(n_walkers, 2, lambda x: np.asarray(logp_v(f64(x))),
+                                    vectorize=True)
+    sampler.random_state = np.random.RandomState(seed).get_state()  # noqa: NPY002 (emcee API)
+    sampler.run_mcmc(p0, n_steps, progress=False)
+    chain = sampler.get_chain(discard=n_burn, flat=True)
+    q = lambda x, a: tuple(float(v) for v in np.percentile(x, a))
+
+    sub = chain[rng.choice(chain.shape[0], size=min(256, chain.shape[0]), replace=False)]
+    tv = jax.vmap(lambda th: lut.terms(th[0], th[1], *geo))(f64(sub))
+    stack = np.stack([np.asarray(tv.path), np.asarray(tv.t_down * tv.t_up), np.asarray(tv.s)],
+                     axis=-1)  # (n, nb, 3)
+    mean = stack.mean(axis=0)
+    cov = np.einsum("nbi,nbj->bij", stack - mean, stack - mean) / (stack.shape[0] - 1)
+    # posterior-mean terms; the inversion uses T = t_down t_up, whose mean is kept exactly
+    # (t_down carries it and t_up is 1)
+    tmean = Terms(path=f64(mean[:, 0]), t_down=f64(mean[:, 1]), t_up=jnp.ones(mean.shape[0]),
+                  s=f64(mean[:, 2]))
+    return AtmospherePosterior(
+        aod_550=float(chain[:, 0].mean()), aod_550_sd=float(chain[:, 0].std()),
+        angstrom_exponent=float(chain[:, 1].mean()),
+        angstrom_exponent_sd=float(chain[:, 1].std()),
+        aod_interval_68=q(chain[:, 0], [16, 84]), aod_interval_95=q(chain[:, 0], [2.5, 97.5]),
+        angstrom_interval_68=q(chain[:, 1], [16, 84]),
+        angstrom_interval_95=q(chain[:, 1], [2.5, 97.5]),
+        map_aod_550=float(theta_map[0]), map_angstrom_exponent=float(theta_map[1]),
+        samples=chain, acceptance=float(np.mean(sampler.acceptance_fraction)), terms=tmean,
+        terms_cov=cov, dark=dark)
+
+
+def terms_covariance(lut: TermsLUT, samples, geometry):
+    """Posterior covariance (nb, 3, 3) of (path, T, S) over (AOD, alpha) samples (n, 2)."""
+    s = jnp.asarray(np.asarray(samples, float))
+    tv = jax.vmap(lambda th: lut.terms(th[0], th[1], *geometry))(s)
+    st = np.stack([np.asarray(tv.path), np.asarray(tv.t), np.asarray(tv.s)], axis=-1)
+    m = st.mean(0)
+    return np.einsum("nbi,nbj->bij", st - m, st - m) / (st.shape[0] - 1)

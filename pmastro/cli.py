@@ -4,11 +4,15 @@ from __future__ import annotations
 
 import sys
 
-USAGE = """usage: pmastro {render,bench,planeparallel,demo} ...
+USAGE = """usage: pmastro {render,bench,planeparallel,dehaze,fit,sample,demo} ...
 
   render [SPEC.toml] -o OUT[.exr|.npy] [--preview]   render a scene (built-in default without SPEC)
-  bench {transmittance,render,planeparallel} [...]   speed-against-error benchmarks
+  bench {transmittance,render,planeparallel,dehaze,nebula} [...]
+                                                     speed-against-error benchmarks
   planeparallel CASES.json -o OUT.json               plane-parallel solver (DISORT case schema)
+  dehaze INPUT -o OUTPUT [--sensor ...] [...]        surface reflectance from a hazy TOA image
+  fit inference/X.toml -o OUTDIR                     fit a nebula model to images (optimistix)
+  sample inference/X.toml -o OUTDIR [--resume]       posterior of a nebula model (emcee)
   demo                                               print a transmittance / phase table
 """
 
@@ -25,18 +29,28 @@ def main(argv=None) -> int:
         from .demo import main as m
     elif cmd == "planeparallel":
         from .planeparallel._cli import main as m
+    elif cmd == "dehaze":
+        from .dehaze.cli import main as m
+    elif cmd == "fit":
+        from .nebula.cli import fit_main as m
+    elif cmd == "sample":
+        from .nebula.cli import sample_main as m
     elif cmd == "bench":
-        if not rest or rest[0] not in ("transmittance", "render", "planeparallel"):
-            print("usage: pmastro bench {transmittance,render,planeparallel} [...]",
-                  file=sys.stderr)
+        benches = ("transmittance", "render", "planeparallel", "dehaze", "nebula")
+        if not rest or rest[0] not in benches:
+            print(f"usage: pmastro bench {{{','.join(benches)}}} [...]", file=sys.stderr)
             return 2
         what, rest = rest[0], rest[1:]
         if what == "transmittance":
             from .bench.transmittance import main as m
         elif what == "render":
             from .bench.render import main as m
-        else:
+        elif what == "planeparallel":
             from .bench.planeparallel import main as m
+        elif what == "dehaze":
+            from .bench.dehaze import main as m
+        else:
+            from .bench.nebula import main as m
     else:
         print(f"pmastro: unknown command {cmd!r}\n{USAGE}", file=sys.stderr)
         return 2

@@ -138,7 +138,12 @@ def speed_table(nstrs_1, nstrs_40, reps):
             single = jax.jit(f)
             t1 = _median_time(single, (x0, jnp.array(0.6), jnp.array(0.25)), reps)
             batched = jax.jit(jax.vmap(f))
-            tb = _median_time(batched, (xs, mu0s, alb), max(3, reps // 3))
+            tv = _median_time(batched, (xs, mu0s, alb), max(3, reps // 3))
+            # one column at a time under lax.map: at 40 layers a vmapped batch's working set
+            # leaves the cache and costs more per solve than a single column
+            mapped = jax.jit(lambda c, m, a, f=f: jax.lax.map(lambda t: f(*t), (c, m, a)))
+            tm = _median_time(mapped, (xs, mu0s, alb), max(3, reps // 3))
+            tb = min(tv, tm)
             if nl == "1":
                 g = jax.jit(jax.vmap(jax.grad(lambda t, m, a, f=f: _scalar(f(t, m, a)),
                                               argnums=(0, 2))))
@@ -148,11 +153,12 @@ def speed_table(nstrs_1, nstrs_40, reps):
                 g = jax.jit(jax.vmap(jax.grad(loss, argnums=(0, 2))))  # all layer leaves, albedo
             tg = _median_time(g, (xs, mu0s, alb), max(3, reps // 3))
             p = pyd.get(nl, {}).get(str(n))
-            rows.append((nl, n, t1, tb / 64, tg / tb, p))
+            rows.append((nl, n, t1, tb / 64, tg / tb, p, tv / 64, tm / 64))
             ps = f"{p:.1e}" if p else "n/a"
             sp = f"{p / (tb / 64):.1f}x" if p else "n/a"
             print(f"{nl:>2} layers nstr {n:3d}: single {t1:.2e} s, batched {tb / 64:.2e} s/solve "
-                  f"(64 in {tb:.3f} s), grad/forward {tg / tb:.2f}; pydisort {ps} s -> "
+                  f"(vmap {tv / 64:.2e}, lax.map {tm / 64:.2e}), grad/forward {tg / tb:.2f}; "
+                  f"pydisort {ps} s -> "
                   f"speed-up {sp}", flush=True)
     return rows
 
@@ -196,13 +202,14 @@ def main(argv: list[str] | None = None) -> int:
         lines += ["", "### Speed (median wall time; one solve = 6 mu x 3 dphi at TOA and BOA, "
                   "fluxes, atmospheric-correction terms)\n",
                   "| layers | nstr | single [s] | batched, per solve [s] (64 = 16 wavelengths x "
-                  "4 mu0) | gradient / forward (batched) | pydisort [s] (timing.json) | "
-                  "speed-up batched vs pydisort |",
-                  "| --- | --- | --- | --- | --- | --- | --- |"]
-        for nl, n, t1, tb, gr, p in spd:
-            lines.append(f"| {nl} | {n} | {t1:.2e} | {tb:.2e} | {gr:.2f} | "
+                  "4 mu0; best of vmap and lax.map) | vmap / lax.map per solve [s] | gradient / "
+                  "forward (batched) | pydisort [s] (timing.json) | speed-up batched vs pydisort |",
+                  "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+        for nl, n, t1, tb, gr, p, tv, tm in spd:
+            lines.append(f"| {nl} | {n} | {t1:.2e} | {tb:.2e} | {tv:.1e} / {tm:.1e} | {gr:.2f} | "
                          f"{p:.1e} | {p / tb:.1f}x |" if p else
-                         f"| {nl} | {n} | {t1:.2e} | {tb:.2e} | {gr:.2f} | n/a | n/a |")
+                         f"| {nl} | {n} | {t1:.2e} | {tb:.2e} | {tv:.1e} / {tm:.1e} | {gr:.2f} "
+                         "| n/a | n/a |")
         with open(args.write, "a", encoding="utf-8") as fh:
             fh.write("\n".join(lines) + "\n")
     return 0

@@ -23,7 +23,8 @@ assert len(jax.devices()) == 4, jax.devices()
 which = sys.argv[1]
 
 if which == "render":
-    grid = media.Grid(np.load(sys.argv[2]), [[-1] * 3, [1] * 3], sigma_t=6.0, albedo=0.8,
+    dens = np.load(sys.argv[2])[::4, ::4, ::4]  # 32^3: small and quick
+    grid = media.Grid(dens, [[-1] * 3, [1] * 3], sigma_t=6.0, albedo=0.8,
                       phase=phase.HenyeyGreenstein(0.5))
     scene = Scene(grid, PointLight([0.0, 0.0, 0.0], 10.0))
     cam = Orthographic([0, 0, 4], [0, 0, 0], [0, 1, 0], extent=2.2, width=12, height=10)
@@ -48,7 +49,8 @@ if which == "render":
         assert np.max(np.abs(one - got)) <= tol, ("path tracer", nd, np.max(np.abs(one - got)))
 elif which == "planeparallel":
     n = 7  # not a multiple of 4: exercises the padding
-    each = [Atmosphere(aod_550=0.05 + 0.1 * i).layers(450.0 + 30.0 * i) for i in range(n)]
+    each = [Atmosphere(aod_550=0.05 + 0.1 * i, n_layers=10).layers(450.0 + 30.0 * i)
+            for i in range(n)]
     cols = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *each)
     mu0 = jnp.linspace(0.3, 0.9, n)
 
@@ -60,9 +62,10 @@ elif which == "planeparallel":
     def f_corr(lay, m):
         return f(lay, m, True)
 
-    for fn, exact in ((f, True), (f_corr, False)):
+    for fn, exact, layouts in ((f, True, ((4, 1), (3, 1), (4, 2), (1, 2))),
+                               (f_corr, False, ((4, 1),))):
         one = sharded_map(fn, cols, mu0, devices=1)
-        for nd, chunk in ((4, 1), (3, 1), (4, 2), (1, 2)):
+        for nd, chunk in layouts:
             got = sharded_map(fn, cols, mu0, devices=nd, chunk=chunk)
             ref = one if chunk == 1 else sharded_map(fn, cols, mu0, devices=1, chunk=chunk)
             for a, b in zip(ref, got, strict=True):

@@ -105,8 +105,9 @@ def test_cli_bad_spec_exits_2_without_traceback_and_writes_nothing(tmp_path):
     assert not out.exists() and list(tmp_path.iterdir()) == [f]
 
 
-PT_SPEC = MINI.replace("spp = 1\nsteps = 16",
-                       'method = "path-tracing"\nspp = 16\npasses = 8\nseed = 3')
+# 64 passes of 48 x 32 pixels x 8 samples: long enough (seconds) for the kill to land mid-run
+PT_SPEC = MINI.replace("width = 8\nheight = 6", "width = 48\nheight = 32").replace(
+    "spp = 1\nsteps = 16", 'method = "path-tracing"\nspp = 512\npasses = 64\nseed = 3')
 
 
 def _passes_done(path):
@@ -145,11 +146,11 @@ def test_render_kill_and_resume_equals_uninterrupted(tmp_path):
     part = tmp_path / "part.npy"
     base = [str(f), "-o", str(part), "--no-progress", "--checkpoint", str(ck)]
     rc, done, err = _run_until_pass(base, ck, "SIGTERM", 1)
-    assert 1 <= done < 8, (done, err)
+    assert 1 <= done < 64, (done, err)
     assert rc == 130 and "--resume" in err and "Traceback" not in err, (rc, err)
     assert not part.exists()
     rc, done2, err = _run_until_pass(base + ["--resume"], ck, "SIGKILL", done + 1)
-    assert rc == -9 and done < done2 < 8, (rc, done, done2, err)
+    assert rc == -9 and done < done2 < 64, (rc, done, done2, err)
     assert not part.exists()
     # refuses to silently restart over an existing checkpoint
     assert cli_main(["render", *base]) == 2

@@ -88,6 +88,10 @@ def sharded_map(fn, *args, devices="all", chunk: int = 1):
         grp = jax.tree_util.tree_map(
             lambda x, g=g: x[g:g + step].reshape((n_dev, int(chunk)) + x.shape[1:]), args)
         out = _run(fn, mesh, grp)
+        if jax.process_count() > 1:  # other hosts' shards are not addressable here
+            from jax.experimental import multihost_utils
+
+            out = multihost_utils.process_allgather(out, tiled=True)
         outs.append(jax.tree_util.tree_map(
             lambda y: np.asarray(y).reshape((step,) + y.shape[2:]), out))
     return jax.tree_util.tree_map(lambda *y: np.concatenate(y)[:n], *outs)

@@ -97,8 +97,9 @@ def test_shipped_synthetic_specs_load():
 
 
 def test_ou5_spec_loads_with_wcs():
-    if not Path("/work/shared/data/nebula/ou5_not_alfosc/ou5_ha.fits").exists():
-        pytest.skip("shared data not present")
+    # the spec names the data relative to itself: ../../shared/data beside the checkout
+    if not (ROOT.parent / "shared/data/nebula/ou5_not_alfosc/ou5_ha.fits").exists():
+        pytest.skip("shared data not present beside this checkout")
     p = load(ROOT / "inference" / "ou5_halpha.toml")
     assert p.header is not None and p.mask is not None
     assert p.data.shape == (p.model.view.height, p.model.view.width)

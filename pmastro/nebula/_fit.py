@@ -52,15 +52,21 @@ def _poisson_dev_residual(d, m):
     return jnp.where(near, pearson, jnp.sign(m - d) * safe)
 
 
-def make_residuals(model, space: ParamSpace, data, noise: Noise, mask=None, weights=None):
-    """``theta -> r`` (flattened), with ``sum r^2 = chi^2`` (Gaussian) or the deviance
-    (Poisson); masked pixels (mask False) contribute 0."""
-    data = jnp.asarray(data)
+def _pixel_weights(data, mask, weights):
+    """Per-pixel weights: 1, times the mask (False -> 0), times the user's weights."""
     w = jnp.ones(data.shape, data.dtype)
     if mask is not None:
         w = w * jnp.asarray(mask, data.dtype)
     if weights is not None:
         w = w * jnp.asarray(weights, data.dtype)
+    return w
+
+
+def make_residuals(model, space: ParamSpace, data, noise: Noise, mask=None, weights=None):
+    """``theta -> r`` (flattened), with ``sum r^2 = chi^2`` (Gaussian) or the deviance
+    (Poisson); masked pixels (mask False) contribute 0."""
+    data = jnp.asarray(data)
+    w = _pixel_weights(data, mask, weights)
     sw = jnp.sqrt(w)
     if noise.kind == "gaussian":
         inv = 1.0 / jnp.asarray(noise.sigma, data.dtype)
@@ -79,11 +85,7 @@ def make_residuals(model, space: ParamSpace, data, noise: Noise, mask=None, weig
 def make_log_likelihood(model, space: ParamSpace, data, noise: Noise, mask=None, weights=None):
     """``theta -> log L`` (Gaussian: ``-chi^2/2``; Poisson: ``sum w (d log mu - mu)``)."""
     data = jnp.asarray(data)
-    w = jnp.ones(data.shape, data.dtype)
-    if mask is not None:
-        w = w * jnp.asarray(mask, data.dtype)
-    if weights is not None:
-        w = w * jnp.asarray(weights, data.dtype)
+    w = _pixel_weights(data, mask, weights)
     if noise.kind == "gaussian":
         res = make_residuals(model, space, data, noise, mask, weights)
         return lambda theta: -0.5 * jnp.sum(res(theta) ** 2)

@@ -11,6 +11,7 @@ tests/nebula checks it against the renderer to rounding.
 
 from __future__ import annotations
 
+import abc
 import math
 
 import equinox as eqx
@@ -38,11 +39,13 @@ class AbstractDensity(eqx.Module):
         return {n: () for n in self.names}
 
     @property
+    @abc.abstractmethod
     def names(self) -> tuple[str, ...]:
-        raise NotImplementedError
+        """Parameter names, in the order of ``shapes``."""
 
+    @abc.abstractmethod
     def __call__(self, p, x):
-        raise NotImplementedError
+        """Density at one point ``x`` (3,) for the parameter dict ``p``."""
 
 
 class SphericalShellDensity(AbstractDensity):

@@ -14,7 +14,7 @@ from pathlib import Path
 import jax.numpy as jnp
 import numpy as np
 
-from ..spec import SpecError
+from ..spec import SpecError, _take
 from . import _models as M
 from ._fit import Noise
 from ._params import Parameter, ParamSpace, Prior
@@ -51,15 +51,7 @@ class _Ctx:
         return SpecError(f"{self.path}: {key}: {problem}")
 
     def take(self, table, where, allowed):
-        if not isinstance(table, dict):
-            raise self.err(where, f"must be a table, got {type(table).__name__}")
-        unknown = sorted(set(table) - set(allowed))
-        if unknown:
-            raise self.err(f"{where}.{unknown[0]}", f"unknown key; allowed: {sorted(allowed)}")
-        missing = [k for k, req in allowed.items() if req and k not in table]
-        if missing:
-            raise self.err(f"{where}.{missing[0]}", "missing (required)")
-        return dict(table)
+        return _take(self, table, where, allowed)
 
     def number(self, d, key, where, default=None, *, positive=False, integer=False):
         v = d.get(key, default)

@@ -21,8 +21,9 @@ from ..io import atomic_path
 
 GEO_TAGS = (33550, 33922, 34264, 34735, 34736, 34737)  # pixel scale, tiepoint, transform, keys
 
-__all__ = ["Scene", "read_scene", "read_mtl", "read_geotiff", "write_geotiff", "write_outputs",
-           "read_angles_json", "GEO_TAGS", "preview_rgb"]
+__all__ = ["Scene", "TiledScene", "GeoTiffWindows", "open_scene_tiled", "read_scene",
+           "read_mtl", "read_geotiff", "write_geotiff", "write_outputs", "read_angles_json",
+           "GEO_TAGS", "preview_rgb"]
 
 
 @dataclasses.dataclass
@@ -177,18 +178,13 @@ def _desc_bands(desc: str):
     return m.group(1).split(",") if m else None
 
 
-def read_scene(path, *, meta=None, sensor_default=None) -> Scene:
-    """Read an input image and the metadata next to it (meta.json, *_MTL.txt / *_MTL.json,
-    crop.json, angles.json) or in ``meta``. Raises ValueError naming the problem."""
-    p = Path(path)
-    if not p.is_file():
-        raise ValueError(f"cannot read input {str(p)!r}: no such file.")
-    ext = p.suffix.lower()
+def _scene_metadata(p: Path, meta, sensor_default):
+    """Metadata next to ``p`` (meta.json, *_MTL.txt / *_MTL.json, crop.json, angles.json) or in
+    ``meta`` -> (geometry, sensor, band_names, notes, mtl)."""
     directory = p.parent
     geometry: dict = {}
     sensor = sensor_default
     band_names = None
-    geotags: list = []
     notes: list[str] = []
     metas = [Path(meta)] if meta else []
     if not meta:
@@ -222,6 +218,18 @@ def read_scene(path, *, meta=None, sensor_default=None) -> Scene:
         except (OSError, json.JSONDecodeError, KeyError, TypeError, ValueError) as e:
             raise ValueError(f"cannot read metadata file {str(m)!r}: {e}") from e
 
+    return geometry, sensor, band_names, notes, mtl
+
+
+def read_scene(path, *, meta=None, sensor_default=None) -> Scene:
+    """Read an input image and the metadata next to it (meta.json, *_MTL.txt / *_MTL.json,
+    crop.json, angles.json) or in ``meta``. Raises ValueError naming the problem."""
+    p = Path(path)
+    if not p.is_file():
+        raise ValueError(f"cannot read input {str(p)!r}: no such file.")
+    ext = p.suffix.lower()
+    geometry, sensor, band_names, notes, mtl = _scene_metadata(p, meta, sensor_default)
+    geotags: list = []
     saturated = None
     if ext in (".tif", ".tiff"):
         try:
@@ -229,29 +237,8 @@ def read_scene(path, *, meta=None, sensor_default=None) -> Scene:
         except Exception as e:  # tifffile's errors vary (TiffFileError, struct.error, ...)
             raise ValueError(f"cannot read input {str(p)!r} as a TIFF: {e}") from e
         band_names = band_names or _desc_bands(desc)
-        if np.issubdtype(raw.dtype, np.integer):
-            info = np.iinfo(raw.dtype)
-            if mtl is not None:
-                fill = raw == 0
-                nodata_mask = fill
-                sat = (raw == info.max) & ~fill
-                toa = _mtl_reflectance(raw, mtl, band_names)
-            else:
-                from ._sensors import load_sensor
-                scale, nd = 1e-4, nodata
-                if sensor is not None:
-                    sen = load_sensor(sensor)
-                    scale = sen.reflectance_scale
-                    nd = nodata if nodata is not None else sen.nodata
-                nodata_mask = (raw == nd) if nd is not None else np.zeros(raw.shape, bool)
-                sat = (raw >= info.max - 1) & ~nodata_mask
-                toa = raw.astype(np.float64) * scale
-            toa[nodata_mask] = np.nan
-            saturated = np.any(sat, axis=0)
-        else:
-            toa = raw.astype(np.float64)
-            if nodata is not None and np.isfinite(nodata):
-                toa[raw == nodata] = np.nan
+        toa, saturated = _raw_to_toa(raw, mtl=mtl, band_names=band_names, sensor=sensor,
+                                     nodata=nodata)
     elif ext in (".png", ".jpg", ".jpeg"):
         from PIL import Image, UnidentifiedImageError
         try:
@@ -285,8 +272,37 @@ def read_scene(path, *, meta=None, sensor_default=None) -> Scene:
                  geometry=geometry, geotags=geotags, source=str(p), notes=notes)
 
 
-def _mtl_reflectance(raw, mtl, band_names):
-    nb = raw.shape[0]
+def _raw_to_toa(raw, *, mtl, band_names, sensor, nodata, bands=None, n_bands=None):
+    """File values (nb', h, w) -> (TOA reflectance float64 with NaN = nodata, saturated (h, w)
+    bool or None). ``bands``: the file's band indices of ``raw`` (default all); ``n_bands``: the
+    file's band count. The same rule for a whole image and for a window of it."""
+    if np.issubdtype(raw.dtype, np.integer):
+        info = np.iinfo(raw.dtype)
+        if mtl is not None:
+            fill = raw == 0
+            nodata_mask = fill
+            sat = (raw == info.max) & ~fill
+            toa = _mtl_reflectance(raw, mtl, band_names, bands=bands, n_bands=n_bands)
+        else:
+            from ._sensors import load_sensor
+            scale, nd = 1e-4, nodata
+            if sensor is not None:
+                sen = load_sensor(sensor)
+                scale = sen.reflectance_scale
+                nd = nodata if nodata is not None else sen.nodata
+            nodata_mask = (raw == nd) if nd is not None else np.zeros(raw.shape, bool)
+            sat = (raw >= info.max - 1) & ~nodata_mask
+            toa = raw.astype(np.float64) * scale
+        toa[nodata_mask] = np.nan
+        return toa, np.any(sat, axis=0)
+    toa = raw.astype(np.float64)
+    if nodata is not None and np.isfinite(nodata):
+        toa[raw == nodata] = np.nan
+    return toa, None
+
+
+def _mtl_reflectance(raw, mtl, band_names, *, bands=None, n_bands=None):
+    nb = raw.shape[0] if n_bands is None else n_bands
     if band_names is None:
         raise ValueError("the MTL scaling needs the file's band names (crop.json, the TIFF "
                          "description or --bands).")
@@ -295,13 +311,141 @@ def _mtl_reflectance(raw, mtl, band_names):
                          f"{len(band_names)} ({','.join(band_names)}).")
     sin_e = np.sin(np.deg2rad(mtl["sun_elevation"]))
     out = np.empty(raw.shape, np.float64)
-    for i, name in enumerate(band_names):
+    idx = range(raw.shape[0]) if bands is None else bands
+    for i, j in enumerate(idx):
+        name = band_names[j]
         m = re.search(r"(\d+)", name)
         k = int(m.group(1)) if m else -1
         if k not in mtl["reflectance_mult"] or k not in mtl["reflectance_add"]:
             raise ValueError(f"band {name!r}: no REFLECTANCE_MULT/ADD_BAND_{k} in the MTL.")
         out[i] = (mtl["reflectance_mult"][k] * raw[i] + mtl["reflectance_add"][k]) / sin_e
     return out
+
+
+# ----------------------------------------------------------------------------- windowed reads
+
+class GeoTiffWindows:
+    """Windowed reads of a GeoTIFF's first image, laid out (bands, rows, cols) whatever the
+    file's planar configuration, through tifffile's zarr store: a window decodes only the TIFF
+    tiles or strips it touches. Reads are serialised by a lock (one file handle)."""
+
+    def __init__(self, path):
+        import threading
+
+        import tifffile
+        import zarr
+
+        self.path = str(path)
+        self._tf = tifffile.TiffFile(path)
+        try:
+            page = self._tf.pages[0]
+            series = self._tf.series[0]
+            self.geotags = [(t.code, int(t.dtype), t.count, t.value, True)
+                            for t in page.tags.values() if t.code in GEO_TAGS]
+            self.description = str(page.tags[270].value) if 270 in page.tags else ""
+            nod = page.tags[42113].value if 42113 in page.tags else None
+            contig = page.planarconfig == 1 and page.samplesperpixel > 1
+            shape = tuple(series.shape)
+            self._store = series.aszarr()
+            self._z = zarr.open(self._store, mode="r")
+        except Exception:
+            self._tf.close()
+            raise
+        if len(shape) == 2:
+            self._layout, self.shape = "plane", (1, *shape)
+        elif len(shape) == 3 and contig:
+            self._layout, self.shape = "contig", (shape[2], shape[0], shape[1])
+        elif len(shape) == 3:
+            self._layout, self.shape = "planar", shape
+        else:
+            self.close()
+            raise ValueError(f"{path}: image of shape {shape}; allowed: (rows, cols) or "
+                             f"(bands, rows, cols).")
+        self.dtype = np.dtype(self._z.dtype)
+        self.nodata = None
+        if nod is not None:
+            with contextlib.suppress(ValueError):
+                self.nodata = float(str(nod).strip().strip("\x00"))
+        self._lock = threading.Lock()
+
+    def read(self, r0, r1, c0, c1, bands=None) -> np.ndarray:
+        """File values of rows r0:r1, cols c0:c1 (clipped to the image), (nb', h, w)."""
+        b = slice(None) if bands is None else list(bands)
+        with self._lock:
+            if self._layout == "plane":
+                return np.asarray(self._z[r0:r1, c0:c1])[None]
+            if self._layout == "contig":
+                a = np.asarray(self._z[r0:r1, c0:c1])
+                return np.ascontiguousarray(np.moveaxis(a, -1, 0)[b])
+            if bands is None:
+                return np.asarray(self._z[:, r0:r1, c0:c1])
+            return np.stack([np.asarray(self._z[j, r0:r1, c0:c1]) for j in bands])
+
+    def close(self):
+        with contextlib.suppress(Exception):
+            self._store.close()
+        self._tf.close()
+
+
+@dataclasses.dataclass
+class TiledScene:
+    """A GeoTIFF scene read window by window: :class:`Scene` without the pixels in memory."""
+    reader: GeoTiffWindows
+    band_names: list[str] | None
+    sensor: str | None
+    geometry: dict
+    geotags: list
+    source: str
+    notes: list[str]
+    mtl: dict | None
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        return self.reader.shape
+
+    def window(self, r0, r1, c0, c1, bands=None):
+        """(TOA reflectance (nb', h, w) float64, NaN = nodata; saturated (h, w) bool) of a
+        window, by the rule of :func:`read_scene`; ``saturated`` is over the bands read."""
+        raw = self.reader.read(r0, r1, c0, c1, bands)
+        toa, sat = _raw_to_toa(raw, mtl=self.mtl, band_names=self.band_names,
+                               sensor=self.sensor, nodata=self.reader.nodata, bands=bands,
+                               n_bands=self.shape[0])
+        if sat is None:
+            sat = np.zeros(toa.shape[1:], bool)
+        return toa, sat
+
+    def close(self):
+        self.reader.close()
+
+
+def open_scene_tiled(path, *, meta=None, sensor_default=None) -> TiledScene:
+    """Like :func:`read_scene` for a GeoTIFF, but only the metadata is read now; pixels are
+    read by window (:meth:`TiledScene.window`). Raises ValueError naming the problem."""
+    p = Path(path)
+    if not p.is_file():
+        raise ValueError(f"cannot read input {str(p)!r}: no such file.")
+    if p.suffix.lower() not in (".tif", ".tiff"):
+        raise ValueError(f"tiled processing reads GeoTIFF (.tif/.tiff); got {str(p)!r}; use "
+                         f"--tile 0 for other formats.")
+    geometry, sensor, band_names, notes, mtl = _scene_metadata(p, meta, sensor_default)
+    try:
+        reader = GeoTiffWindows(p)
+    except ValueError:
+        raise
+    except Exception as e:  # tifffile's errors vary (TiffFileError, struct.error, ...)
+        raise ValueError(f"cannot read input {str(p)!r} as a TIFF: {e}") from e
+    band_names = band_names or _desc_bands(reader.description)
+    if mtl is not None and np.issubdtype(reader.dtype, np.integer):
+        if band_names is None:
+            reader.close()
+            raise ValueError("the MTL scaling needs the file's band names (crop.json, the TIFF "
+                             "description or --bands).")
+        if len(band_names) != reader.shape[0]:
+            reader.close()
+            raise ValueError(f"wrong band count: the file has {reader.shape[0]} bands but its "
+                             f"metadata names {len(band_names)} ({','.join(band_names)}).")
+    return TiledScene(reader=reader, band_names=band_names, sensor=sensor, geometry=geometry,
+                      geotags=reader.geotags, source=str(p), notes=notes, mtl=mtl)
 
 
 # ----------------------------------------------------------------------------- outputs

@@ -84,6 +84,18 @@ class Perspective(AbstractCamera):
         d = x * self.right + y * self.up + self.forward
         return self.origin, d / jnp.linalg.norm(d), jnp.array(True)
 
+    def project(self, x):
+        """Film position ``(col, row)`` in pixel units (fractional) of the point ``x``
+        (NumPy, eager), or None when ``x`` is behind the camera."""
+        v = np.asarray(x, float) - np.asarray(self.origin)
+        z = float(np.dot(v, np.asarray(self.forward)))
+        if z <= 0:
+            return None
+        t = float(self.tan_half)
+        u = (np.dot(v, np.asarray(self.right)) / z / t + 1) / 2
+        w = (1 - np.dot(v, np.asarray(self.up)) / z / (t * self.height / self.width)) / 2
+        return float(u * self.width), float(w * self.height)
+
 
 class Orthographic(AbstractCamera):
     """Parallel rays along ``target - origin``; the film is ``extent`` wide (world units) and

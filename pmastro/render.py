@@ -21,19 +21,67 @@ def _offsets(spp: int, deterministic: bool, key, dtype):
     return jax.random.uniform(key, (spp, 2), dtype=dtype)
 
 
-def pixel_radiance(scene, camera, integrator, prepared, row, col, key, spp: int):
-    """Footprint-averaged radiance of one pixel."""
+def _graded_1d(f, m, dtype):
+    """2m nodes and weights on [0, 1] graded quadratically toward ``f`` from both sides:
+    x = f - f s^2 on [0, f] and x = f + (1 - f) s^2 on [f, 1], s the m midpoints of [0, 1]
+    (weights = the Jacobians 2 f s / m and 2 (1 - f) s / m). It integrates a 1/r point
+    singularity at ``f`` with error O(m^-2) instead of the midpoint rule's O(m^-1)."""
+    s = (jnp.arange(m, dtype=dtype) + 0.5) / m
+    x = jnp.concatenate([f - f * s**2, f + (1 - f) * s**2])
+    w = jnp.concatenate([2 * f * s / m, 2 * (1 - f) * s / m])
+    return x, w
+
+
+def focus_of(scene, camera):
+    """Film position (col, row) of the first point light that projects into the image (its
+    pixels hold the 1/r singularity of single scattering), or None."""
+    from .lights import PointLight
+
+    proj = getattr(camera, "project", None)
+    if proj is None:
+        return None
+    for li in scene.lights:
+        if isinstance(li, PointLight):
+            p = proj(np.asarray(li.position))
+            if p is not None and 0 <= p[0] <= camera.width and 0 <= p[1] <= camera.height:
+                return p
+    return None
+
+
+def pixel_radiance(scene, camera, integrator, prepared, row, col, key, spp: int, focus=None):
+    """Footprint-averaged radiance of one pixel.
+
+    ``focus`` (film (col, row), for deterministic integrators with an even n x n = ``spp``,
+    n >= 16): pixels within one pixel of it use the tensor product of :func:`_graded_1d` rules
+    graded toward the focus (clamped into the pixel) instead of the n x n midpoint grid.
+    """
     dtype = camera.origin.dtype
     k_off, k_int = jax.random.split(key)
     offs = _offsets(spp, integrator.deterministic, k_off, dtype)
-    keys = jax.random.split(k_int, offs.shape[0])
+    n_off = offs.shape[0]
+    wts = jnp.full((n_off,), 1.0 / n_off, dtype)
+    n = math.isqrt(n_off)
+    if focus is not None and integrator.deterministic and n * n == n_off and n % 2 == 0 \
+            and n >= 16:  # below 16 x 16 the plain midpoint grid is as good (measured)
+        fc = jnp.asarray(focus, dtype)
+        fx = jnp.clip(fc[0] - col, 0.0, 1.0)
+        fy = jnp.clip(fc[1] - row, 0.0, 1.0)
+        near = (jnp.abs(fc[0] - jnp.clip(fc[0], col, col + 1)) <= 1.0) & (
+            jnp.abs(fc[1] - jnp.clip(fc[1], row, row + 1)) <= 1.0)
+        xa, wa = _graded_1d(fx, n // 2, dtype)
+        xb, wb = _graded_1d(fy, n // 2, dtype)
+        ga, gb = jnp.meshgrid(xa, xb, indexing="ij")
+        gw = (wa[:, None] * wb[None, :]).ravel()
+        offs = jnp.where(near, jnp.stack([ga.ravel(), gb.ravel()], -1), offs)
+        wts = jnp.where(near, gw, wts)
+    keys = jax.random.split(k_int, n_off)
 
     def one(ab, k):
         o, d, valid = camera.pixel_ray(row, col, ab[0], ab[1])
         L = integrator.radiance(scene, o, d, k, prepared)
         return jnp.where(valid, L, 0.0)
 
-    return jnp.mean(jax.vmap(one)(offs, keys), axis=0)
+    return jnp.tensordot(wts, jax.vmap(one)(offs, keys), axes=1)
 
 
 def render_image(scene, camera, integrator, *, spp: int = 1, key=None, checkpoint: bool = True):
@@ -63,7 +111,7 @@ def render_image(scene, camera, integrator, *, spp: int = 1, key=None, checkpoin
 
 
 @eqx.filter_jit
-def _render_rows(scene, camera, integrator, prepared, rows, key, spp, pixel_batch):
+def _render_rows(scene, camera, integrator, prepared, rows, key, spp, pixel_batch, focus=None):
     W = camera.width
     cols = jnp.arange(W)
     rr, cc = jnp.meshgrid(rows, cols, indexing="ij")
@@ -71,7 +119,7 @@ def _render_rows(scene, camera, integrator, prepared, rows, key, spp, pixel_batc
 
     def f(args):
         r, c, k = args
-        return pixel_radiance(scene, camera, integrator, prepared, r, c, k, spp)
+        return pixel_radiance(scene, camera, integrator, prepared, r, c, k, spp, focus)
 
     # lax.map over chunks of vmapped pixels: memory ~ pixel_batch x per-pixel working set
     out = jax.lax.map(f, (rr.ravel(), cc.ravel(), ks), batch_size=pixel_batch)
@@ -79,7 +127,7 @@ def _render_rows(scene, camera, integrator, prepared, rows, key, spp, pixel_batc
 
 
 @eqx.filter_jit
-def _render_rows_sharded(objs, rows, keyd, spp, pixel_batch, mesh):
+def _render_rows_sharded(objs, rows, keyd, spp, pixel_batch, mesh, focus=None):
     """One batch of rows per device: ``rows`` (n_dev, R) and raw keys ``keyd`` (n_dev, ...)
     sharded over the mesh axis ``"d"``; every device runs exactly the single-device program of
     :func:`_render_rows` on its batch, so the image is the same as on one device."""
@@ -91,7 +139,7 @@ def _render_rows_sharded(objs, rows, keyd, spp, pixel_batch, mesh):
         scene, camera, integrator, prepared = eqx.combine(dyn, static)
         k = jax.random.wrap_key_data(keyd[0])
         return _render_rows(scene, camera, integrator, prepared, rows[0], k, spp,
-                            pixel_batch)[None]
+                            pixel_batch, focus)[None]
 
     f = jax.shard_map(body, mesh=mesh, in_specs=(P(), P("d"), P("d")), out_specs=P("d"),
                       check_vma=False)
@@ -110,13 +158,15 @@ def _prepare(integrator, scene):
 
 
 def render(scene, camera, integrator, *, spp: int = 1, key=None, rows_per_batch: int | None = None,
-           passes: int = 1, progress: bool = False, pixel_batch: int = 256, devices=None,
-           checkpoint=None, fingerprint: str = "") -> np.ndarray:
+           passes: int = 1, progress: bool = False, pixel_batch: int | None = None, devices=None,
+           checkpoint=None, fingerprint: str = "", focus=None,
+           focus_spp: int | None = None) -> np.ndarray:
     """Render to a float NumPy image ``[height, width, n_wl]``.
 
-    Rows are rendered in batches (bounded memory); Monte Carlo integrators can split ``spp`` over
-    ``passes`` progressive passes (their average is returned). ``progress=True`` shows a
-    progress bar over batches x passes.
+    Rows are rendered in batches (bounded memory; ``pixel_batch`` pixels are vmapped at once,
+    by default as many as keep ~8192 camera rays in flight); Monte Carlo integrators can
+    split ``spp`` over ``passes`` progressive passes (their average is returned).
+    ``progress=True`` shows a progress bar over batches x passes.
 
     ``devices`` ("all", a count, or a list of jax devices) shards the row batches over devices
     with ``jax.shard_map``: each device renders whole batches with the single-device program and
@@ -129,6 +179,12 @@ def render(scene, camera, integrator, *, spp: int = 1, key=None, rows_per_batch:
     (``fingerprint`` lets the caller add e.g. a hash of the scene spec) resumes after the last
     completed pass, so an interrupted render loses at most the pass in flight and never counts a
     pass twice. The file is kept; delete it to start over.
+
+    ``focus`` ("lights", or a film position (col, row)): deterministic integrators integrate
+    the pixels next to it with sub-pixel nodes graded toward it (see :func:`pixel_radiance`;
+    "lights" = the first point light seen by the camera, whose pixels hold a 1/r singularity).
+    ``focus_spp`` (an even square): those pixels (at most 4 x 4) are rendered again with that
+    many graded sub-pixel rays, so the rest of the image need not pay for them.
     """
     if not isinstance(spp, (int, np.integer)) or spp < 1:
         raise ValueError(f"spp={spp!r} must be an integer >= 1.")
@@ -136,6 +192,13 @@ def render(scene, camera, integrator, *, spp: int = 1, key=None, rows_per_batch:
         raise ValueError(f"passes={passes!r} must be an integer >= 1.")
     integrator.check(scene)
     key = jax.random.key(0) if key is None else key
+    if isinstance(focus, str):
+        if focus != "lights":
+            raise ValueError(f"focus={focus!r}; allowed: 'lights', a film position (col, row) "
+                             "or None.")
+        focus = focus_of(scene, camera)
+    if focus is not None:
+        focus = jnp.asarray(np.asarray(focus, float).reshape(2), camera.origin.dtype)
     prepared = _prepare(integrator, scene)
     H = camera.height
     if rows_per_batch is None:
@@ -143,6 +206,8 @@ def render(scene, camera, integrator, *, spp: int = 1, key=None, rows_per_batch:
     if integrator.deterministic:
         passes = 1
     spp_pass = max(1, spp // passes)
+    if pixel_batch is None:  # ~8192 camera rays in flight per batch
+        pixel_batch = max(1, min(256, 8192 // spp_pass))
     if devices is None:
         mesh = None
     else:
@@ -169,7 +234,7 @@ def render(scene, camera, integrator, *, spp: int = 1, key=None, rows_per_batch:
         if mesh is None:
             for b, rr, kb in zip(batches, padded, keys, strict=True):
                 out = _render_rows(scene, camera, integrator, prepared, jnp.asarray(rr), kb,
-                                   spp_pass, pixel_batch)
+                                   spp_pass, pixel_batch, focus)
                 parts.append(np.asarray(out)[: b.size])
                 if bar is not None:
                     bar.update(1)
@@ -181,7 +246,8 @@ def render(scene, camera, integrator, *, spp: int = 1, key=None, rows_per_batch:
                 rr = jnp.asarray(np.stack([padded[i] for i in idx]))
                 kd = jnp.stack([jax.random.key_data(keys[i]) for i in idx])
                 out = np.asarray(_render_rows_sharded((scene, camera, integrator, prepared),
-                                                      rr, kd, spp_pass, pixel_batch, mesh))
+                                                      rr, kd, spp_pass, pixel_batch, mesh,
+                                                      focus))
                 for j, i in enumerate(sorted(set(idx))):
                     parts.append(out[j][: batches[i].size])
                 if bar is not None:
@@ -192,7 +258,31 @@ def render(scene, camera, integrator, *, spp: int = 1, key=None, rows_per_batch:
             _save_checkpoint(checkpoint, fp, img, p + 1)
     if bar is not None:
         bar.close()
-    return img / passes
+    img = img / passes
+    if focus is not None and focus_spp is not None and integrator.deterministic:
+        rr, cc = near_focus(focus, H, camera.width)
+        if rr.size:
+            img[rr, cc] = np.asarray(_focus_pixels(scene, camera, integrator, prepared,
+                                                   jnp.asarray(rr), jnp.asarray(cc), key,
+                                                   int(focus_spp), focus))
+    return img
+
+
+def near_focus(focus, H, W):
+    """(rows, cols) of the pixels within one pixel of the film position ``focus``."""
+    fx, fy = (float(v) for v in np.asarray(focus).reshape(2))
+    cols = np.arange(W)
+    rows = np.arange(H)
+    cn = cols[np.abs(fx - np.clip(fx, cols, cols + 1)) <= 1.0]
+    rn = rows[np.abs(fy - np.clip(fy, rows, rows + 1)) <= 1.0]
+    r, c = np.meshgrid(rn, cn, indexing="ij")
+    return r.ravel(), c.ravel()
+
+
+@eqx.filter_jit
+def _focus_pixels(scene, camera, integrator, prepared, rows, cols, key, spp, focus):
+    return jax.lax.map(lambda rc: pixel_radiance(scene, camera, integrator, prepared, rc[0],
+                                                 rc[1], key, spp, focus), (rows, cols))
 
 
 def _load_checkpoint(path, fp):

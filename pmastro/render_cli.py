@@ -23,6 +23,9 @@ def write_outputs(img, job, out: Path, *, preview: bool, elapsed: float) -> list
         meta = {"pmastro_method": job.method, "pmastro_spp": int(job.spp),
                 "pmastro_seed": int(job.seed), "pmastro_spec": str(job.source),
                 "pmastro_length_unit": job.length_unit, "pmastro_render_seconds": elapsed}
+        if getattr(job, "auto", None) is not None:
+            meta.update({"pmastro_" + k.replace(".", "_"): v
+                         for k, v in job.auto.metadata().items()})
         write_spectral_exr(out, img.astype(np.float32), wl, rgb=rgb, metadata=meta)
     written.append(out)
     if preview:
@@ -100,11 +103,25 @@ def main(argv=None) -> int:
 
     old = signal.signal(signal.SIGTERM, _term)
     t0 = time.perf_counter()
+    focus = focus_spp = None
+    job.auto = None
     try:
+        if job.method == "auto":
+            from .auto import ToleranceError, choose
+
+            try:
+                job.auto = choose(job.scene, job.camera, job.tolerance, orders=job.orders)
+            except ToleranceError as e:
+                print(f"pmastro render: method = \"auto\": {e}", file=sys.stderr)
+                return 2
+            job.integrator, job.spp = job.auto.integrator, job.auto.spp
+            focus, focus_spp = "lights", job.auto.settings.get("focus_spp")
+            print(f"auto: {job.auto.method} {job.auto.settings} (predicted rel L2 "
+                  f"{job.auto.predicted_error:.2g}, {job.auto.reason})", flush=True)
         img = render(job.scene, job.camera, job.integrator, spp=job.spp,
                      key=jax.random.key(job.seed), passes=job.passes,
                      progress=not a.no_progress, devices=devices, checkpoint=a.checkpoint,
-                     fingerprint=fp)
+                     fingerprint=fp, focus=focus, focus_spp=focus_spp)
     except KeyboardInterrupt:
         msg = (f"; completed passes are in {a.checkpoint}, continue with --resume"
                if a.checkpoint else "")

@@ -35,7 +35,9 @@ Format (every key is checked; unknown keys are errors)::
 
     [render]
     method = "single-scattering"      # | "path-tracing" | "emission-absorption" |
-                                      # "single-scattering-mc"
+                                      # "single-scattering-mc" | "auto"
+    tolerance = 1e-2                  # auto: relative L2 error budget of the image
+    orders = "all"                    # auto: "all" scattering orders, or 1 (single only)
     spp = 16                          # samples per pixel (deterministic: a stratified grid)
     seed = 0
     steps = 128                       # quadrature nodes per camera ray (deterministic methods)
@@ -87,6 +89,8 @@ class RenderJob:
     method: str
     length_unit: str
     source: str
+    tolerance: float | None = None
+    orders: object = "all"
 
 
 class _Ctx:
@@ -336,7 +340,8 @@ def _camera(ctx, spec):
                   "perspective")
 
 
-METHODS = ("single-scattering", "path-tracing", "emission-absorption", "single-scattering-mc")
+METHODS = ("single-scattering", "path-tracing", "emission-absorption", "single-scattering-mc",
+           "auto")
 
 
 def _integer(ctx, key, v, lo=1):
@@ -349,10 +354,31 @@ def _integrator(ctx, spec):
     where = "render"
     d = _take(ctx, spec, where, {"method": False, "spp": False, "seed": False, "steps": False,
                                  "shadow_steps": False, "sampling": False, "light_cache": False,
-                                 "max_bounces": False, "passes": False, "shadow": False})
+                                 "max_bounces": False, "passes": False, "shadow": False,
+                                 "tolerance": False, "orders": False})
     method = d.get("method", "single-scattering")
     if method not in METHODS:
         raise ctx.err(f"{where}.method", f"unknown method {method!r}; allowed: {list(METHODS)}")
+    auto_keys = [k for k in ("tolerance", "orders") if k in d]
+    if method != "auto" and auto_keys:
+        raise ctx.err(f"{where}.{auto_keys[0]}", "is only used with method = \"auto\"")
+    if method == "auto":
+        from .auto import check_tolerance
+
+        other = [k for k in d if k not in ("method", "tolerance", "orders", "seed")]
+        if other:
+            raise ctx.err(f"{where}.{other[0]}", "is chosen by method = \"auto\"; give "
+                          "tolerance (and orders) instead")
+        tol = d.get("tolerance", 1e-2)
+        try:
+            tol = check_tolerance(tol)
+        except ValueError as e:
+            raise ctx.err(f"{where}.tolerance", str(e)) from None
+        orders = d.get("orders", "all")
+        if orders not in (1, "all") or isinstance(orders, bool):
+            raise ctx.err(f"{where}.orders", f"{orders!r}; allowed: 1 or \"all\"")
+        seed = _integer(ctx, f"{where}.seed", d.get("seed", 0), 0)
+        return None, 1, seed, 1, method, tol, orders
     steps = _integer(ctx, f"{where}.steps", d.get("steps", 128))
     if method == "single-scattering":
         lc = d.get("light_cache", "auto")
@@ -377,7 +403,7 @@ def _integrator(ctx, spec):
     spp = _integer(ctx, f"{where}.spp", d.get("spp", 16))
     seed = _integer(ctx, f"{where}.seed", d.get("seed", 0), 0)
     passes = _integer(ctx, f"{where}.passes", d.get("passes", 1))
-    return integ, spp, seed, passes, method
+    return integ, spp, seed, passes, method, None, "all"
 
 
 def parse(text: str, *, path: str = "<spec>", base: Path | None = None) -> RenderJob:
@@ -409,13 +435,14 @@ def parse(text: str, *, path: str = "<spec>", base: Path | None = None) -> Rende
     lights = [_light(ctx, i, x, wl) for i, x in enumerate(li)]
     surface = _surface(ctx, top["surface"]) if "surface" in top else None
     camera = _camera(ctx, top["camera"])
-    integ, spp, seed, passes, method = _integrator(ctx, top.get("render", {}))
+    integ, spp, seed, passes, method, tol, orders = _integrator(ctx, top.get("render", {}))
     scene = _build(ctx, "scene", Scene, media_list, lights, surface, wl)
     try:
-        integ.check(scene)
+        if integ is not None:
+            integ.check(scene)
     except TypeError as e:
         raise ctx.err("render.method", str(e)) from None
-    return RenderJob(scene, camera, integ, spp, seed, passes, method, unit, path)
+    return RenderJob(scene, camera, integ, spp, seed, passes, method, unit, path, tol, orders)
 
 
 def load(path) -> RenderJob:

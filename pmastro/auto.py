@@ -1,0 +1,495 @@
+"""Error-budgeted rendering: ``method = "auto"`` with a ``tolerance`` (relative L2 of the image).
+
+The rule, in four steps (each measured in ``benchmarks/RESULTS_report.md``):
+
+1. **Classify** the scene from its static facts and a cheap probe: does the medium emit,
+   scatter, is it homogeneous, is its phase function isotropic, is it an atmosphere; which
+   scattering orders are asked for (``orders=1``: single scattering only, ``"all"``).
+   Candidate families: no scattering -> emission-absorption quadrature; single scattering (or
+   multiple scattering bounded below the budget: max albedo x max optical depth < tol / 4) ->
+   deterministic single scattering; all orders -> volumetric radiosity (isotropic grid or
+   homogeneous media lit by point lights), photon beams, path tracing.
+2. **Pilot pixels**: a full-image preview at the cheapest settings, then ``pilot_pixels``
+   pixels drawn by systematic sampling with probability ~ 0.9 I^2 / sum I^2 + 0.1 / n_pixels,
+   so that sum_j e_j^2 / (M p_j) estimates the image's squared error ||e||^2 without bias
+   and the bright pixels that dominate a relative L2 are always looked at.
+3. **Settings** (deterministic methods): every error-controlling setting has a ladder of values
+   (about 2x cost per rung). From the cheapest rungs, greedy ascent on the pilot pixels: for
+   each setting, d_k = ||I - I(setting k one rung up)|| / ||I(...)||, inflated by 1 / (1 - r_k)
+   (r_k the ratio of that setting's successive differences, clipped to [0.25, 0.75]; 0.5 until
+   two exist); stop when sum_k d_k / (1 - r_k) <= ``safety x tolerance`` (``SAFETY`` = 0.5),
+   else raise the setting with the largest error removed per pilot second. (Setting each knob
+   alone from a cheap start fails: errors of different settings cancel, e.g. footprint against
+   quadrature error near a point light.) Monte Carlo methods: the per-pixel variance from
+   independent pilot passes gives spp = sum var / (safety tol ||I||)^2.
+4. **Cost**: pilot seconds per pixel (compilation excluded, timed on compiled programs) x
+   pixels, plus the once-per-render ``prepare`` seconds; the cheapest candidate predicted to
+   meet the tolerance wins. If none does, a :class:`ToleranceError` names the best prediction.
+
+``render_auto`` renders with the choice and returns it (method, settings, predicted error,
+pilot seconds, the candidates' predictions) for the output metadata.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .integrators import EmissionAbsorption, PathTracer, SingleScattering
+from .lights import PointLight
+from .render import focus_of, pixel_radiance, render
+from .transmittance import GaussLegendre, RayMarching
+
+SAFETY = 0.5
+
+
+class ToleranceError(ValueError):
+    """No candidate method is predicted to meet the tolerance within the limits."""
+
+
+@dataclass
+class Choice:
+    method: str
+    settings: dict
+    integrator: object
+    spp: int
+    predicted_error: float
+    predicted_seconds: float
+    pilot_seconds: float
+    reason: str
+    candidates: list = field(default_factory=list)
+
+    def metadata(self) -> dict:
+        return {"auto.method": self.method,
+                "auto.settings": ", ".join(f"{k}={v}" for k, v in self.settings.items()),
+                "auto.predicted_rel_l2": f"{self.predicted_error:.3g}",
+                "auto.predicted_seconds": f"{self.predicted_seconds:.3g}",
+                "auto.pilot_seconds": f"{self.pilot_seconds:.3g}",
+                "auto.reason": self.reason}
+
+
+def check_tolerance(tolerance) -> float:
+    if isinstance(tolerance, bool) or not isinstance(tolerance, (int, float)) or not (
+            math.isfinite(tolerance) and 0.0 < tolerance < 1.0):
+        raise ValueError(f"tolerance={tolerance!r} is not allowed: a relative L2 error in "
+                         "(0, 1), e.g. 1e-2.")
+    return float(tolerance)
+
+
+def _check_orders(orders):
+    if orders not in (1, "all"):
+        raise ValueError(f"orders={orders!r} is not allowed: 1 (single scattering) or 'all'.")
+    return orders
+
+
+# ---------------------------------------------------------------------------------------------
+# pilot rendering of a pixel subset, compilation timed apart
+
+
+class _Pilot:
+    def __init__(self, scene, camera, key):
+        self.scene, self.camera, self.key = scene, camera, key
+        f = focus_of(scene, camera)
+        self.focus = None if f is None else jnp.asarray(f, camera.origin.dtype)
+        self.compile_s = 0.0
+        self.run_s = 0.0
+        self._prep = {}
+        self._memo = {}
+
+    def prepare(self, integrator):
+        """(prepared, seconds to run prepare once, excluding compilation)."""
+        k = repr(integrator)
+        if k not in self._prep:
+            f = eqx.filter_jit(lambda i, s: i.prepare(s))
+            t0 = time.perf_counter()
+            jax.block_until_ready(f(integrator, self.scene))
+            t1 = time.perf_counter()
+            out = jax.block_until_ready(f(integrator, self.scene))
+            t2 = time.perf_counter()
+            self.compile_s += (t1 - t0) - (t2 - t1)
+            self.run_s += t2 - t1
+            self._prep[k] = (out, t2 - t1)
+        return self._prep[k]
+
+    def pixels(self, integrator, spp, rows, cols, key=None, focus_spp=None):
+        """Radiance [n, n_wl] of the given pixels and the run seconds (compiled programs);
+        with ``focus_spp`` the pixels next to the focus use that many rays (as ``render``)."""
+        if focus_spp is not None and self.focus is not None:
+            from .render import near_focus
+
+            nr, nc = near_focus(np.asarray(self.focus), self.camera.height, self.camera.width)
+            near = np.isin(np.asarray(rows) * self.camera.width + np.asarray(cols),
+                           nr * self.camera.width + nc)
+            out, t, per = None, 0.0, []
+            for sel, s in ((~near, spp), (near, focus_spp)):
+                if not sel.any():
+                    per.append(0.0)
+                    continue
+                img, dt = self.pixels(integrator, s, np.asarray(rows)[sel],
+                                      np.asarray(cols)[sel], key)
+                if out is None:
+                    out = np.zeros((len(rows),) + img.shape[1:], img.dtype)
+                out[sel] = img
+                t += dt
+                per.append(dt / sel.sum())
+            n_near = nr.size
+            # predicted full-image seconds: far and near pixels at their own cost
+            self.last_full_s = per[0] * (self.camera.height * self.camera.width - n_near) + \
+                per[1] * n_near
+            return out, t
+        memo = (repr(integrator), int(spp), np.asarray(rows).tobytes(),
+                np.asarray(cols).tobytes(), None if key is None else repr(key))
+        if memo in self._memo:  # e.g. the near-star pixels when only the far settings change
+            out, dt = self._memo[memo]
+            self.last_full_s = dt * self.camera.height * self.camera.width / len(rows)
+            return out, dt
+        prepared, _ = self.prepare(integrator)
+        key = self.key if key is None else key
+        scene, camera, focus = self.scene, self.camera, self.focus
+
+        def f(prepared, rows, cols, key):
+            ks = jax.random.split(key, rows.shape[0])
+            return jax.vmap(lambda r, c, k: pixel_radiance(scene, camera, integrator, prepared,
+                                                           r, c, k, spp, focus))(rows, cols, ks)
+
+        args = (prepared, jnp.asarray(rows), jnp.asarray(cols), key)
+        t0 = time.perf_counter()
+        comp = jax.jit(f).lower(*args).compile()
+        t1 = time.perf_counter()
+        out = np.asarray(jax.block_until_ready(comp(*args)))
+        t2 = time.perf_counter()
+        self.compile_s += t1 - t0
+        self.run_s += t2 - t1
+        self.last_full_s = (t2 - t1) * self.camera.height * self.camera.width / len(rows)
+        self._memo[memo] = (out, t2 - t1)
+        return out, t2 - t1
+
+
+def _pilot_sample(preview, m, seed=0):
+    """Systematic sample of ``m`` pixels with p ~ 0.9 I^2/sum I^2 + 0.1/n; returns
+    (rows, cols, weights) with sum_j w_j x_j estimating sum over all pixels of x."""
+    v = np.sum(np.asarray(preview, float) ** 2, axis=-1).ravel()
+    n = v.size
+    tot = v.sum()
+    p = (0.9 * v / tot if tot > 0 else np.zeros(n)) + (0.1 if tot > 0 else 1.0) / n
+    p /= p.sum()
+    cdf = np.cumsum(p)
+    u = (np.random.default_rng(seed).random() + np.arange(m)) / m
+    idx = np.minimum(np.searchsorted(cdf, u), n - 1)
+    idx, count = np.unique(idx, return_counts=True)  # a pixel drawn twice is rendered once
+    w = count / (m * p[idx])
+    W = preview.shape[1]
+    return idx // W, idx % W, w
+
+
+def _rel_l2(a, b, w):
+    num = np.sum(w * np.sum((a - b) ** 2, -1))
+    den = np.sum(w * np.sum(b**2, -1))
+    return float(np.sqrt(num / den)) if den > 0 else float(np.sqrt(num))
+
+
+# ---------------------------------------------------------------------------------------------
+# candidate families
+
+
+@dataclass
+class _Family:
+    name: str
+    dims: dict          # setting -> ladder of values (cheapest first)
+    make: object        # settings dict -> (integrator, spp)
+    deterministic: bool = True
+    reason: str = ""
+
+
+def _members(medium):
+    from .media import Sum
+
+    return medium.media if isinstance(medium, Sum) else (medium,)
+
+
+def _is_atmosphere(medium):
+    from .media import ExponentialAtmosphere, LayeredAtmosphere
+
+    return any(isinstance(x, (ExponentialAtmosphere, LayeredAtmosphere))
+               for x in _members(medium))
+
+
+def _isotropic(medium):
+    from .phase import Isotropic
+
+    try:
+        return all(isinstance(s.phase, Isotropic) for x in _members(medium)
+                   for s in getattr(x, "species", ()) if s.scatters)
+    except AttributeError:
+        return False
+
+
+def _single_point_light_inside(scene):
+    pts = [li for li in scene.lights if isinstance(li, PointLight)]
+    if len(pts) != 1 or len(scene.lights) != 1:
+        return False
+    b = np.asarray(scene.medium.bounds)
+    p = np.asarray(pts[0].position)
+    return bool(np.all(p >= b[0]) and np.all(p <= b[1]))
+
+
+def _families(scene, orders, tol, probe):
+    m = scene.medium
+    steps = [8, 16, 32, 64, 128, 256, 512, 1024, 2048, 4096]
+    spps = [1, 4, 16, 36, 64, 144, 256, 576, 1024, 2304, 4096]  # n x n, n even
+    if m is None:
+        raise ToleranceError("the scene has no medium: nothing for method='auto' to choose.")
+    if not m.scatters:
+        if not m.emits:
+            raise ToleranceError("the medium neither emits nor scatters: the image is "
+                                 "background only; use a transmittance estimator.")
+        return [_Family("emission-absorption", {"steps": steps, "spp": spps},
+                        lambda s: (EmissionAbsorption(s["steps"]), s["spp"]),
+                        reason="no scattering: emission-absorption quadrature")]
+    ms_bound = probe["albedo_max"] * probe["tau_max"]
+    single = orders == 1 or ms_bound < tol / 4
+    fams = []
+    atmos = _is_atmosphere(m)
+    if single:
+        why = ("single scattering asked for" if orders == 1 else
+               f"multiple scattering bounded by albedo x tau = {ms_bound:.2g} < tol/4")
+        if atmos:
+            gl = [4, 6, 8, 12, 16, 24, 32, 48, 64]
+            fams.append(_Family("single-scattering", {"steps": steps, "shadow": gl, "spp": spps},
+                                lambda s: (SingleScattering(s["steps"], sampling="adaptive",
+                                                            shadow=GaussLegendre(s["shadow"])),
+                                           s["spp"]), reason=why + "; atmosphere: adaptive "
+                                "nodes, Gauss-Legendre shadow rays"))
+        else:
+            sampling = "equiangular" if _single_point_light_inside(scene) else "uniform"
+            dims = {"steps": steps, "spp": spps}
+            if probe["focus"]:
+                dims["focus_spp"] = [16, 64, 256, 1024, 4096, 16384, 65536]
+            if not m.has_exact_optical_depth:
+                dims["light_cache"] = [16, 24, 32, 48, 64, 96, 128, 192, 256]
+            fams.append(_Family(
+                "single-scattering", dims,
+                lambda s, sampling=sampling: (SingleScattering(
+                    s["steps"], sampling=sampling,
+                    light_cache=s.get("light_cache"), shadow=RayMarching(
+                        max(32, 2 * s.get("light_cache", 32)))), s["spp"]),
+                reason=why + f"; {sampling} nodes"))
+        return fams
+    why = f"all orders (albedo x tau = {ms_bound:.2g})"
+    radiosity = _radiosity_family(scene, probe)
+    if radiosity is not None:
+        fams.append(radiosity)
+    fams.append(_Family("path-tracing", {"spp": [16]},
+                        lambda s: (PathTracer(64), s["spp"]), deterministic=False,
+                        reason=why + ": unbiased Monte Carlo"))
+    for f in fams:
+        f.reason = f.reason or why
+    return fams
+
+
+def _radiosity_family(scene, probe):
+    try:
+        from .integrators._radiosity import VolumetricRadiosity
+    except ImportError:
+        return None
+    m = scene.medium
+    from .media import Grid, Homogeneous
+
+    if not (_isotropic(m) and all(isinstance(x, (Grid, Homogeneous)) for x in _members(m))
+            and all(isinstance(li, PointLight) for li in scene.lights) and scene.lights
+            and not m.emits and scene.surface is None):
+        return None
+    return _Family("radiosity", {"cells": [8, 12, 16, 24, 32], "steps": [32, 64, 128, 256, 512],
+                                 "spp": [1, 4, 16, 64, 256]},
+                   lambda s: (VolumetricRadiosity(cells=s["cells"], num_steps=s["steps"]),
+                              s["spp"]),
+                   reason="all orders, isotropic scattering in a grid: zonal radiosity for the "
+                          "multiply scattered part + exact single scattering")
+
+
+# ---------------------------------------------------------------------------------------------
+
+
+def _probe(scene, camera):
+    """Max albedo and max camera-ray optical depth (pixel-centre rays on an 8 x 8 grid,
+    64-step march)."""
+    m = scene.medium
+    H, W = camera.height, camera.width
+    rr = np.linspace(0, H - 1, min(8, H)).round().astype(int)
+    cc = np.linspace(0, W - 1, min(8, W)).round().astype(int)
+    r, c = (x.ravel() for x in np.meshgrid(rr, cc, indexing="ij"))
+    est = RayMarching(64)
+
+    def tau(r, c):
+        o, d, _ = camera.pixel_ray(r, c, 0.5, 0.5)
+        return jnp.max(est.optical_depth(m, o, d, 1e30)[0])
+
+    taus = np.asarray(jax.jit(jax.vmap(tau))(jnp.asarray(r), jnp.asarray(c)))
+    alb = 0.0
+    if m.scatters:
+        b = np.asarray(m.bounds) if m.bounds is not None else None
+        pts = np.random.default_rng(0).random((256, 3))
+        if b is not None and np.all(np.isfinite(b)):
+            pts = b[0] + pts * (b[1] - b[0])
+            st = np.asarray(jax.vmap(m.sigma_t)(jnp.asarray(pts, camera.origin.dtype)))
+            ss = np.asarray(jax.vmap(m.sigma_s)(jnp.asarray(pts, camera.origin.dtype)))
+            ok = st > 0
+            alb = float(np.max(np.where(ok, ss / np.where(ok, st, 1.0), 0.0))) if ok.any() else 0.0
+        else:
+            alb = 1.0
+    return {"tau_max": float(np.max(taus)) if taus.size else 0.0, "albedo_max": alb,
+            "focus": focus_of(scene, camera) is not None}
+
+
+def _ladder_det(pilot, fam, tol, rows, cols, w):
+    """Greedy ascent over the settings' ladders on the pilot pixels; returns (settings,
+    predicted error, predicted seconds), or (None, error estimate, inf) when a ladder ends
+    first."""
+    target = SAFETY * tol
+    lad = fam.dims
+    cache = {}
+
+    def run(levels):
+        key = tuple(levels[k] for k in lad)
+        if key not in cache:
+            st = {k: v[levels[k]] for k, v in lad.items()}
+            integ, spp = fam.make(st)
+            cache[key] = pilot.pixels(integ, spp, rows, cols, focus_spp=st.get("focus_spp"))
+        return cache[key]
+
+    levels = dict.fromkeys(lad, 0)
+    last = dict.fromkeys(lad)
+    while True:
+        base, t_base = run(levels)
+        est = {}
+        for k, v in lad.items():
+            if levels[k] + 1 >= len(v):
+                continue
+            up = dict(levels)
+            up[k] += 1
+            img, t_up = run(up)
+            d = _rel_l2(base, img, w)
+            r = 0.5 if last[k] is None else float(np.clip(d / max(last[k], 1e-300), 0.25, 0.75))
+            est[k] = (d, d / (1.0 - r), max(t_up - t_base, 1e-9))
+        if len(est) < len(lad):  # a ladder is exhausted: its remaining error is unknown
+            total = sum(e[1] for e in est.values())
+            return None, total, float("inf")
+        total = sum(e[1] for e in est.values())
+        if total <= target:
+            break
+        k = max(est, key=lambda k: est[k][1] / est[k][2])
+        last[k] = est[k][0]
+        levels[k] += 1
+    chosen = {k: v[levels[k]] for k, v in lad.items()}
+    integ, spp = fam.make(chosen)
+    _, prep_s = pilot.prepare(integ)
+    pilot.pixels(integ, spp, rows, cols, focus_spp=chosen.get("focus_spp"))
+    return chosen, total, prep_s + pilot.last_full_s
+
+
+def _ladder_mc(pilot, fam, tol, rows, cols, w, passes=8):
+    s = {k: v[0] for k, v in fam.dims.items()}
+    integ, spp0 = fam.make(s)
+    outs, run = [], 0.0
+    for p in range(passes):
+        img, t = pilot.pixels(integ, spp0, rows, cols, key=jax.random.fold_in(pilot.key, 1 + p))
+        outs.append(img)
+        run += t
+    a = np.stack(outs)
+    mean = a.mean(0)
+    var_spp = a.var(0, ddof=1) * spp0  # per-sample variance of one pixel's estimate
+    num = np.sum(w * np.sum(var_spp, -1))
+    den = np.sum(w * np.sum(mean**2, -1))
+    spp = int(math.ceil(num / ((SAFETY * tol) ** 2 * den))) if den > 0 else spp0
+    spp = max(1, spp)
+    n_pix = pilot.camera.height * pilot.camera.width
+    secs = run / (passes * spp0 * len(rows)) * n_pix * spp
+    return {"spp": spp}, SAFETY * tol, secs
+
+
+def choose(scene, camera, tolerance, *, orders="all", pilot_pixels: int = 64, key=None,
+           max_seconds: float = 3600.0) -> Choice:
+    """The cheapest method and settings predicted to meet ``tolerance`` (relative L2 of the
+    image); see the module docstring for the rule."""
+    tol = check_tolerance(tolerance)
+    orders = _check_orders(orders)
+    key = jax.random.key(12345) if key is None else key
+    t_start = time.perf_counter()
+    if scene.medium is None:
+        raise ToleranceError("the scene has no medium: nothing for method='auto' to choose.")
+    probe = _probe(scene, camera)
+    fams = _families(scene, orders, tol, probe)
+    pilot = _Pilot(scene, camera, key)
+    # preview at the cheapest settings of the first family, for the pilot-pixel weights
+    f0 = fams[0]
+    integ0, spp0 = f0.make({k: v[min(2, len(v) - 1)] if k == "steps" else v[0]
+                            for k, v in f0.dims.items()})
+    H, W = camera.height, camera.width
+    rr, cc = (x.ravel() for x in np.meshgrid(np.arange(H), np.arange(W), indexing="ij"))
+    prev, _ = pilot.pixels(integ0, spp0 if f0.deterministic else 4, rr, cc)
+    rows, cols, w = _pilot_sample(prev.reshape(H, W, -1), min(pilot_pixels, H * W))
+    cands = []
+    best = None
+    for fam in fams:
+        if fam.deterministic:
+            settings, err, secs = _ladder_det(pilot, fam, tol, rows, cols, w)
+        else:
+            settings, err, secs = _ladder_mc(pilot, fam, tol, rows, cols, w)
+        ok = settings is not None and err <= SAFETY * tol * 1.0000001 and secs <= max_seconds
+        cands.append({"method": fam.name, "settings": settings, "predicted_error": err,
+                      "predicted_seconds": secs, "meets": ok})
+        if ok and (best is None or secs < best[3]):
+            best = (fam, settings, err, secs)
+    wall = time.perf_counter() - t_start
+    if best is None:
+        raise ToleranceError(
+            f"no method is predicted to reach tolerance={tol:g} within {max_seconds:g} s: "
+            + "; ".join(f"{c['method']}: error {c['predicted_error']:.2g}, "
+                        f"{c['predicted_seconds']:.3g} s" for c in cands))
+    fam, settings, err, secs = best
+    integ, spp = fam.make(settings)
+    return Choice(fam.name, dict(settings), integ, spp, err, secs, pilot.run_s, fam.reason,
+                  cands + [{"pilot_wall_s": wall, "pilot_compile_s": pilot.compile_s}])
+
+
+def render_auto(scene, camera, tolerance, *, orders="all", key=None, **kw):
+    """Choose (see :func:`choose`) and render: returns (image, Choice)."""
+    choice = choose(scene, camera, tolerance, orders=orders, key=key)
+    key = jax.random.key(0) if key is None else key
+    img = render(scene, camera, choice.integrator, spp=choice.spp, key=key, focus="lights",
+                 focus_spp=choice.settings.get("focus_spp"), **kw)
+    return img, choice
+
+
+def choose_planeparallel(layers, tolerance, *, nstrs=(4, 8, 16, 32, 64, 128), **solve_kw):
+    """A plane-parallel medium: the discrete-ordinates solver with the fewest streams whose
+    top-of-atmosphere radiances (``Solution.toa_up_I``) are predicted within
+    ``tolerance`` (relative L2), by the same next-rung rule as :func:`choose`. Returns
+    (solution, Choice)."""
+    from .planeparallel import solve
+
+    tol = check_tolerance(tolerance)
+    target = SAFETY * tol
+    t0 = time.perf_counter()
+    sols, diffs = [], []
+    for i, n in enumerate(nstrs):
+        sols.append(solve(layers, nstr=n, **solve_kw))
+        if i == 0:
+            continue
+        a, b = (np.asarray(s.toa_up_I) for s in sols[-2:])
+        diffs.append(float(np.linalg.norm(a - b) / np.linalg.norm(b)))
+        r = 0.5 if len(diffs) < 2 else float(np.clip(diffs[-1] / max(diffs[-2], 1e-300),
+                                                     0.25, 0.75))
+        if diffs[-1] / (1 - r) <= target:
+            ch = Choice("plane-parallel", {"nstr": nstrs[i - 1]}, None, 1, diffs[-1] / (1 - r),
+                        float("nan"), time.perf_counter() - t0,
+                        "plane-parallel medium: discrete ordinates, streams by the next-rung rule")
+            return sols[-2], ch
+    raise ToleranceError(f"plane-parallel: nstr={nstrs[-1]} is predicted to miss "
+                         f"tolerance={tol:g} (last difference {diffs[-1]:.2g}).")

@@ -1,0 +1,164 @@
+"""method = "auto": the graded footprint rule near a star, the tolerance-driven choice measured
+against independent references, and the checks on its input."""
+
+import json
+from pathlib import Path
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from conftest import X64
+
+from pmastro import auto, media, phase
+from pmastro.camera import Perspective
+from pmastro.integrators import EmissionAbsorption, SingleScattering
+from pmastro.lights import PointLight
+from pmastro.render import _graded_1d, focus_of, render
+from pmastro.scene import Scene
+from pmastro.spec import SpecError, parse
+
+DATA = Path(__file__).parent / "data"
+BOX = [[-1.0] * 3, [1.0] * 3]
+
+
+def test_graded_rule_integrates_a_point_singularity_at_second_order():
+    # int_0^1 cos(x) |x - f|^-1/2 dx (QUADPACK with the algebraic weight as the reference):
+    # the midpoint rule converges as m^-1/2 here, the graded rule (x = f -+ f s^2) as m^-2
+    from scipy.integrate import quad
+
+    for f in (0.0, 0.3, 1.0):
+        exact = 0.0
+        if f > 0:
+            exact += quad(np.cos, 0.0, f, weight="alg", wvar=(0.0, -0.5))[0]
+        if f < 1:
+            exact += quad(np.cos, f, 1.0, weight="alg", wvar=(-0.5, 0.0))[0]
+        errs = []
+        for m in (8, 32):
+            x, w = _graded_1d(jnp.asarray(f), m, jnp.float64 if X64 else jnp.float32)
+            x, w = np.asarray(x, float), np.asarray(w, float)
+            assert abs(w.sum() - 1) < 1e-6
+            k = w > 0  # f = 0 or 1: the empty side has zero weights at the singularity
+            val = np.sum(w[k] * np.cos(x[k]) * np.abs(x[k] - f) ** -0.5)
+            errs.append(abs(val - exact) / exact)
+        mid = (np.arange(64) + 0.5) / 64
+        mid_err = abs(np.mean(np.cos(mid) * np.abs(mid - f) ** -0.5) - exact) / exact
+        if X64:
+            assert errs[1] < errs[0] / 10, errs                   # ~ m^-2: 16x per 4x nodes
+        assert errs[1] < mid_err / 20, (errs, mid_err)
+
+
+def _homog(n=8):
+    scene = Scene(media.Homogeneous(2.0, 0.8, phase.Isotropic(), bounds=BOX),
+                  PointLight([0, 0, 0.0], 10.0))
+    return scene, Perspective([0, 0, 4.0], [0, 0, 0.0], [0, 1, 0], 30.0, n, n)
+
+
+def test_focus_changes_only_the_pixels_next_to_the_star_and_converges_faster():
+    # measured (8x8, 64 equiangular nodes): rel L2 against 256^2 graded rays at the star,
+    # plain n x n midpoint 0.0212 / 0.0107 at n = 16 / 32 (first order), graded 0.0208 / 0.0059
+    scene, cam = _homog(8)
+    assert focus_of(scene, cam) == pytest.approx((4.0, 4.0))
+    ss = SingleScattering(64, sampling="equiangular")
+    best = render(scene, cam, ss, spp=16, focus="lights", focus_spp=256 * 256)
+    e = {}
+    for n in (16, 32):
+        plain = render(scene, cam, ss, spp=n * n)
+        graded = render(scene, cam, ss, spp=n * n, focus="lights")
+        diff = (np.abs(graded - plain) / plain)[..., 0] > (1e-12 if X64 else 1e-5)
+        assert diff[3:5, 3:5].all()                                 # the 4 pixels at the star
+        far = np.ones((8, 8), bool)
+        far[2:6, 2:6] = False
+        assert not diff[far].any()                                  # unchanged elsewhere
+        e[n] = [np.linalg.norm(x - best) / np.linalg.norm(best) for x in (plain, graded)]
+    assert e[16][0] / e[32][0] < 2.3                                # plain: first order
+    assert e[16][1] / e[32][1] > 3.0                                # graded: ~ n^-1.8
+    assert e[32][1] < e[32][0] / 1.5
+
+
+@pytest.mark.parametrize("tol", [1e-1, pytest.param(1e-2, marks=pytest.mark.slow),
+                                 pytest.param(1e-3, marks=pytest.mark.slow)])
+def test_auto_single_scattering_meets_tolerance(tol):
+    # reference: closed-form single scattering, 512 equiangular nodes, 32^2 graded rays
+    # everywhere and 128^2 at the star (converged far below 1e-3)
+    scene, cam = _homog(8)
+    ref = render(scene, cam, SingleScattering(512, sampling="equiangular"), spp=32 * 32,
+                 focus="lights", focus_spp=128 * 128)
+    img, ch = auto.render_auto(scene, cam, tol, orders=1)
+    err = np.linalg.norm(img - ref) / np.linalg.norm(ref)
+    assert ch.method == "single-scattering"
+    assert err <= tol, (err, ch.settings)
+    assert ch.predicted_error <= auto.SAFETY * tol
+    meta = ch.metadata()
+    assert meta["auto.method"] == "single-scattering" and "steps=" in meta["auto.settings"]
+
+
+def test_auto_picks_emission_absorption_without_scattering():
+    m = media.SphericalShell(0.6, 0.15, 3.0, sigma_t=1.0, emission=1.0, bounds=BOX)
+    scene = Scene(m)
+    cam = Perspective([0, 0, 4.0], [0, 0, 0.0], [0, 1, 0], 30.0, 8, 8)
+    ref = render(scene, cam, EmissionAbsorption(2048), spp=16 * 16)
+    img, ch = auto.render_auto(scene, cam, 1e-2)
+    assert ch.method == "emission-absorption"
+    assert np.linalg.norm(img - ref) / np.linalg.norm(ref) <= 1e-2
+
+
+def test_auto_planeparallel_meets_tolerance_against_disort():
+    from pmastro.planeparallel._cli import parse_case
+
+    cases = json.loads((DATA / "disort/cases.json").read_text())
+    case = next(c for c in cases if c["id"] == "c_hg_g0.75_ssa0.9_tau1_mu0_0.5")
+    lay, kw = parse_case(case, 0)
+    ref = np.asarray(case["outputs"]["toa_up_I"])
+    for tol in (1e-1, 1e-2, 1e-3):
+        sol, ch = auto.choose_planeparallel(lay, tol, **kw)
+        err = np.linalg.norm(np.asarray(sol.toa_up_I) - ref) / np.linalg.norm(ref)
+        assert err <= tol, (tol, err, ch.settings)
+
+
+@pytest.mark.parametrize("bad", [0.0, 1.0, -1e-3, float("nan"), "1e-2", True])
+def test_bad_tolerance_is_named(bad):
+    with pytest.raises(ValueError, match="tolerance"):
+        auto.check_tolerance(bad)
+
+
+SPEC = """
+[[media]]
+type = "homogeneous"
+bounds = [[-1, -1, -1], [1, 1, 1]]
+sigma_t = 2.0
+albedo = 0.8
+phase = {{ type = "isotropic" }}
+[[lights]]
+type = "point"
+position = [0, 0, 0]
+intensity = 10.0
+[camera]
+type = "perspective"
+origin = [0, 0, 4]
+target = [0, 0, 0]
+up = [0, 1, 0]
+fov_deg = 30
+width = 8
+height = 8
+[render]
+{render}
+"""
+
+
+def test_spec_auto_keys():
+    job = parse(SPEC.format(render='method = "auto"\ntolerance = 1e-3\norders = 1'))
+    assert job.method == "auto" and job.tolerance == 1e-3 and job.orders == 1
+    with pytest.raises(SpecError, match=r"render\.tolerance"):
+        parse(SPEC.format(render='method = "auto"\ntolerance = 2.0'))
+    with pytest.raises(SpecError, match=r"render\.steps.*auto"):
+        parse(SPEC.format(render='method = "auto"\nsteps = 64'))
+    with pytest.raises(SpecError, match=r"render\.tolerance.*only used"):
+        parse(SPEC.format(render='method = "single-scattering"\ntolerance = 1e-2'))
+    with pytest.raises(SpecError, match=r"render\.orders"):
+        parse(SPEC.format(render='method = "auto"\norders = 2'))
+
+
+def test_auto_refuses_a_scene_without_medium():
+    cam = Perspective([0, 0, 4.0], [0, 0, 0.0], [0, 1, 0], 30.0, 4, 4)
+    with pytest.raises(auto.ToleranceError, match="no medium"):
+        auto.choose(Scene((), PointLight([0, 0, 0.0], 1.0)), cam, 1e-2)

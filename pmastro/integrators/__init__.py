@@ -5,3 +5,5 @@ from ._deterministic import EmissionAbsorption as EmissionAbsorption
 from ._deterministic import SingleScattering as SingleScattering
 from ._path import PathTracer as PathTracer
 from ._path import SingleScatteringMC as SingleScatteringMC
+from ._photon import PhotonMapBeam as PhotonMapBeam
+from ._photon import PhotonMapKNN as PhotonMapKNN

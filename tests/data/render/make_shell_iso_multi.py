@@ -1,4 +1,5 @@
-"""Regenerates shell_iso_multi_32.npz: python tests/data/render/make_shell_iso_multi.py 32 128 32 OUT.npz
+"""Regenerates shell_iso_multi_32.npz:
+python tests/data/render/make_shell_iso_multi.py 32 128 32 OUT.npz
 (path tracing, all orders, isotropic nebula-shell; 32 passes of 128 spp with seeds 1000..1031)."""
 import sys
 import time
@@ -24,4 +25,6 @@ for p in range(passes):
     imgs.append(render(sc, cam, PathTracer(64), spp=spp, key=jax.random.key(1000 + p))[..., 0])
     print(p, time.time() - t0, flush=True)
     a = np.stack(imgs)
-    np.savez(out, mean=a.mean(0), stderr=a.std(0, ddof=1) / np.sqrt(len(a)) if len(a) > 1 else a[0]*0, passes=len(a), spp_per_pass=spp, seconds=time.time()-t0)
+    se = a.std(0, ddof=1) / np.sqrt(len(a)) if len(a) > 1 else a[0] * 0
+    np.savez(out, mean=a.mean(0), stderr=se, passes=len(a), spp_per_pass=spp,
+             seconds=time.time() - t0)

@@ -25,7 +25,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
-from scipy import ndimage
 
 from ._model import Terms, TermsLUT
 from ._sensors import Band
@@ -51,6 +50,22 @@ class DarkStats:
     n_valid: int
 
 
+def box_mean(x, size):
+    """size x size box mean of the last two axes, edges replicated ("nearest"): the k^2
+    shifted copies summed in one fixed order, so a pixel's value does not depend on where it
+    sits in the array (a tile with its halo gives bit-for-bit the whole image's value, which
+    running-sum filters such as scipy.ndimage.uniform_filter do not)."""
+    h = size // 2
+    pad = [(0, 0)] * (x.ndim - 2) + [(h, size - 1 - h)] * 2
+    xp = np.pad(np.asarray(x, float), pad, mode="edge")
+    H, W = x.shape[-2:]
+    acc = np.zeros(x.shape, float)
+    for i in range(size):
+        for j in range(size):
+            acc += xp[..., i:i + H, j:j + W]
+    return acc / (size * size)
+
+
 def dark_statistics(rho_toa, *, valid=None, noise_sd=0.0, percentile=1.0, smooth=3):
     """Per-band dark-object statistic of a (bands, H, W) TOA image (NaN = nodata)."""
     a = np.asarray(rho_toa, float)
@@ -59,9 +74,8 @@ def dark_statistics(rho_toa, *, valid=None, noise_sd=0.0, percentile=1.0, smooth
     ok = np.all(np.isfinite(a), axis=0) if valid is None else (np.asarray(valid, bool)
                                                              & np.all(np.isfinite(a), axis=0))
     if smooth > 1:
-        okf = ndimage.uniform_filter(ok.astype(float), smooth, mode="nearest") > 1 - 1e-9
-        filled = np.where(ok[None], a, 0.0)
-        sm = np.stack([ndimage.uniform_filter(b, smooth, mode="nearest") for b in filled])
+        okf = box_mean(ok.astype(float), smooth) > 1 - 1e-9
+        sm = box_mean(np.where(ok[None], a, 0.0), smooth)
     else:
         okf, sm = ok, a
     n = int(okf.sum())

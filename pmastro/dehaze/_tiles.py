@@ -8,9 +8,11 @@ The job is the one of :func:`pmastro.dehaze.dehaze`, split so that no step holds
    dark-object inputs: the 3x3 box mean of each band (NaN/invalid pixels filled with 0), the
    mask of pixels whose 3x3 neighbourhood is all valid, and the output flags. Each chunk reads
    its window with a one-pixel halo (edge-replicated at the image border, which is
-   ``scipy.ndimage``'s ``mode="nearest"``), so it equals the whole-image filter of
-   :func:`pmastro.dehaze.dark_statistics` up to floating-point rounding (the filter's running
-   sums start at a different pixel: relative differences ~1e-16).
+   ``mode="nearest"``), so it equals the whole-image filter of
+   :func:`pmastro.dehaze.dark_statistics` bit for bit (both use
+   :func:`._estimate.box_mean`, whose value at a pixel does not depend on the array around
+   it; scipy's running-sum filter differed by ~1e-16, which the emcee chain amplified to
+   5.6e-4 in AOD on a 2048^2 scene).
 2. **One scene-wide atmosphere.** The dark-object statistic (per band, the ``percentile``-th
    percentile of the box mean over the valid mask) is computed *exactly* with Dask tree
    reductions (:func:`dark_statistics_tiled`): a pass for the count, minimum and maximum, then a
@@ -73,7 +75,7 @@ def check_tile(tile) -> int:
 
 def _box_block(scene: TiledScene, r0, r1, c0, c1) -> np.ndarray:
     """(nb + 2, r1 - r0, c1 - c0): box means, all-valid-neighbourhood mask, flags."""
-    from scipy import ndimage
+    from ._estimate import box_mean
 
     nb, h_img, w_img = scene.shape
     h = SMOOTH // 2
@@ -85,9 +87,8 @@ def _box_block(scene: TiledScene, r0, r1, c0, c1) -> np.ndarray:
     toa = np.pad(toa, ((0, 0), *pad), mode="edge")
     ok = np.pad(ok, pad, mode="edge")
     # the same operations as dark_statistics on the whole image
-    okf = ndimage.uniform_filter(ok.astype(float), SMOOTH, mode="nearest") > 1 - 1e-9
-    filled = np.where(ok[None], toa, 0.0)
-    sm = np.stack([ndimage.uniform_filter(b, SMOOTH, mode="nearest") for b in filled])
+    okf = box_mean(ok.astype(float), SMOOTH) > 1 - 1e-9
+    sm = box_mean(np.where(ok[None], toa, 0.0), SMOOTH)
     inner = (slice(h, h + r1 - r0), slice(h, h + c1 - c0))
     fin = finite[r0 - a0:r1 - a0, c0 - b0:c1 - b0]
     st = sat[r0 - a0:r1 - a0, c0 - b0:c1 - b0]

@@ -7,3 +7,4 @@ from ._path import PathTracer as PathTracer
 from ._path import SingleScatteringMC as SingleScatteringMC
 from ._photon import PhotonMapBeam as PhotonMapBeam
 from ._photon import PhotonMapKNN as PhotonMapKNN
+from ._radiosity import VolumetricRadiosity as VolumetricRadiosity

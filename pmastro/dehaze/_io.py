@@ -119,17 +119,28 @@ def _openeo_meta(d: dict) -> tuple[dict, str | None]:
 # ----------------------------------------------------------------------------- GeoTIFF
 
 def read_geotiff(path):
-    """-> (data (bands, H, W) in file dtype, extratags list, description str, nodata or None)."""
+    """-> (data (bands, H, W) in file dtype, extratags list, description str, nodata or None).
+
+    A file tifffile cannot parse or decode (truncated, corrupted, not a TIFF) raises
+    ``ValueError`` naming the path; a missing file raises ``FileNotFoundError``."""
     import tifffile
 
-    with tifffile.TiffFile(path) as tf:
-        page = tf.pages[0]
-        data = tf.series[0].asarray()
-        tags = [(t.code, int(t.dtype), t.count, t.value, True) for t in page.tags.values()
-                if t.code in GEO_TAGS]
-        desc = page.tags[270].value if 270 in page.tags else ""
-        nod = page.tags[42113].value if 42113 in page.tags else None
-        contig = page.planarconfig == 1 and page.samplesperpixel > 1
+    if not Path(path).exists():
+        raise FileNotFoundError(f"{path}: no such file")
+    try:
+        with tifffile.TiffFile(path) as tf:
+            page = tf.pages[0]
+            data = tf.series[0].asarray()
+            tags = [(t.code, int(t.dtype), t.count, t.value, True) for t in page.tags.values()
+                    if t.code in GEO_TAGS]
+            desc = page.tags[270].value if 270 in page.tags else ""
+            nod = page.tags[42113].value if 42113 in page.tags else None
+            contig = page.planarconfig == 1 and page.samplesperpixel > 1
+    except Exception as e:  # noqa: BLE001 - tifffile/imagecodecs raise many types on bad bytes
+        raise ValueError(f"{path}: not a readable (Geo)TIFF: {type(e).__name__}: {e}") from None
+    if not isinstance(data, np.ndarray) or data.dtype.kind not in "uif":
+        raise ValueError(f"{path}: (Geo)TIFF pixels of type {getattr(data, 'dtype', '?')}; "
+                         "allowed: integer or float samples.")
     if data.ndim == 2:
         data = data[None]
     elif data.ndim == 3 and contig:

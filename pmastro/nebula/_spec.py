@@ -83,12 +83,19 @@ def read_fits(path: Path, hdu=0):
     from astropy.io import fits
     from astropy.utils.exceptions import AstropyWarning
 
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", AstropyWarning)  # FITSFixedWarning & co: header fixes
-        with fits.open(path, memmap=False) as hd:
-            h = hd[hdu]
-            data = np.array(h.data, dtype=np.float64)
-            header = h.header.copy()
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", AstropyWarning)  # FITSFixedWarning & co
+            with fits.open(path, memmap=False) as hd:
+                h = hd[hdu]
+                if h.data is None:
+                    raise ValueError(f"HDU {hdu} holds no image data")
+                data = np.array(h.data, dtype=np.float64)
+                header = h.header.copy()
+    except FileNotFoundError:
+        raise
+    except Exception as e:  # noqa: BLE001 - astropy raises many types on corrupted files
+        raise ValueError(f"{path}: not a readable FITS image: {type(e).__name__}: {e}") from None
     return data, header
 
 

@@ -195,3 +195,75 @@ def test_inference_spec_mutations(tmp_path, path, value):
         assert "p.toml" in str(e)
         return
     assert np.all(np.isfinite(np.asarray(prob.data)))
+
+
+def _small_geotiff(path):
+    from pmastro.dehaze._io import write_geotiff
+
+    data = np.random.default_rng(0).random((3, 24, 20)).astype(np.float32)
+    write_geotiff(path, data, description="fuzz")
+    return path.read_bytes()
+
+
+def _small_fits(path):
+    from astropy.io import fits
+
+    fits.PrimaryHDU(np.random.default_rng(0).random((16, 12))).writeto(path, overwrite=True)
+    return path.read_bytes()
+
+
+def _mutate(good, cut, flips):
+    b = bytearray(good[: max(1, int(cut * len(good)))])
+    for pos, val in flips:
+        if b:
+            b[int(pos * (len(b) - 1))] = val
+    return bytes(b)
+
+
+MUTATION = dict(cut=st.floats(0.0, 1.0), flips=st.lists(
+    st.tuples(st.floats(0.0, 1.0), st.integers(0, 255)), max_size=8))
+
+
+@FAST
+@given(**MUTATION)
+def test_geotiff_reader_truncated_or_corrupted(tmp_path, cut, flips):
+    # a valid GeoTIFF, cut short and with bytes overwritten: either it still reads (then the
+    # array is 3-D numbers) or a ValueError names the file; never another exception or a hang
+    from pmastro.dehaze._io import read_geotiff
+
+    good = _small_geotiff(tmp_path / "good.tif")
+    f = tmp_path / "x.tif"
+    f.write_bytes(_mutate(good, cut, flips))
+    try:
+        data, *_ = read_geotiff(f)
+    except ValueError as e:
+        assert str(f) in str(e)
+    else:
+        assert data.ndim == 3
+
+
+@FAST
+@given(junk=st.binary(max_size=600), magic=st.sampled_from([b"", b"II*\x00", b"MM\x00*"]))
+def test_geotiff_reader_random_bytes(tmp_path, junk, magic):
+    from pmastro.dehaze._io import read_geotiff
+
+    f = tmp_path / "x.tif"
+    f.write_bytes(magic + junk)
+    with pytest.raises(ValueError, match="not a readable"):
+        read_geotiff(f)
+
+
+@FAST
+@given(**MUTATION)
+def test_fits_reader_truncated_or_corrupted(tmp_path, cut, flips):
+    from pmastro.nebula._spec import read_fits
+
+    good = _small_fits(tmp_path / "good.fits")
+    f = tmp_path / "x.fits"
+    f.write_bytes(_mutate(good, cut, flips))
+    try:
+        data, _ = read_fits(f)
+    except ValueError as e:
+        assert str(f) in str(e)
+    else:
+        assert data.dtype == np.float64

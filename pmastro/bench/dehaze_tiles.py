@@ -265,10 +265,10 @@ def main(argv=None):
                      f"{dd:.3g} (as printed, 6 decimals), AOD550 {jx['aod_550']} vs "
                      f"{jy['aod_550']} (posterior sd {jy['aod_550_sd']}), max |difference| "
                      f"of the reflectance {np.nanmax(np.abs(x - y)):.3g}, same NaN pixels: "
-                     f"{bool(np.array_equal(np.isnan(x), np.isnan(y)))}. The statistic agrees "
-                     f"to rounding (~1e-16 relative: the 3x3 box filter's running sums start "
-                     f"at other pixels); the emcee chain amplifies last-bit differences, so two "
-                     f"independent estimates differ within the posterior, not beyond it.")
+                     f"{bool(np.array_equal(np.isnan(x), np.isnan(y)))}. Both paths compute the "
+                     f"dark-object statistic with the same position-independent box mean "
+                     f"(pmastro.dehaze._estimate.box_mean), so it is bit for bit equal and so is "
+                     f"the emcee chain that starts from it.")
     end = f"{time.strftime('%Y-%m-%d %H:%M:%S', time.gmtime())} UTC; {_uptime()}"
     peak = float(rows[0][2])
     seam_ok = bool(np.all(border <= inside))

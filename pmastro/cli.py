@@ -7,7 +7,8 @@ import sys
 USAGE = """usage: pmastro {render,bench,planeparallel,dehaze,fit,sample,demo} ...
 
   render [SPEC.toml] -o OUT[.exr|.npy] [--preview]   render a scene (built-in default without SPEC)
-  bench {transmittance,render,planeparallel,dehaze,nebula} [...]
+  bench {transmittance,render,planeparallel,dehaze,nebula,report,radiosity,photon,
+         dehaze_tiles} [...]
                                                      speed-against-error benchmarks
   planeparallel CASES.json -o OUT.json               plane-parallel solver (DISORT case schema)
   dehaze INPUT -o OUTPUT [--sensor ...] [...]        surface reflectance from a hazy TOA image
@@ -36,7 +37,8 @@ def main(argv=None) -> int:
     elif cmd == "sample":
         from .nebula.cli import sample_main as m
     elif cmd == "bench":
-        benches = ("transmittance", "render", "planeparallel", "dehaze", "nebula")
+        benches = ("transmittance", "render", "planeparallel", "dehaze", "nebula", "report",
+                   "radiosity", "photon", "dehaze_tiles")
         if not rest or rest[0] not in benches:
             print(f"usage: pmastro bench {{{','.join(benches)}}} [...]", file=sys.stderr)
             return 2
@@ -49,6 +51,14 @@ def main(argv=None) -> int:
             from .bench.planeparallel import main as m
         elif what == "dehaze":
             from .bench.dehaze import main as m
+        elif what == "report":
+            from .bench.report import main as m
+        elif what == "radiosity":
+            from .bench.radiosity import main as m
+        elif what == "photon":
+            from .bench.photon import main as m
+        elif what == "dehaze_tiles":
+            from .bench.dehaze_tiles import main as m
         else:
             from .bench.nebula import main as m
     else:

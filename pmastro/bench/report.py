@@ -1,0 +1,599 @@
+"""``pmastro bench report``: every method on the shared scenes, error against time, and the
+``method = "auto"`` chooser checked against the same references.
+
+Scenes (32 x 32 images of the Mitsuba camera unless said; a 32 x 32 pixel of the 30-degree
+camera is exactly the 4 x 4 box average of a 128 x 128 reference's pixels, so the shared
+references are compared after 4 x 4 binning):
+
+- ``homog-single``: the Mitsuba homogeneous cube (sigma_t 2, albedo 0.8, isotropic, star at the
+  centre), single scattering. Reference: our closed-form single scattering (equiangular, 1024
+  nodes, 32 x 32 sub-pixel rays), checked against the independent 1-D quadrature
+  ``analytic_homog_single.npy`` (shared/reference/mitsuba).
+- ``homog-multi``: same cube, all orders. Reference: path tracing, 4096 spp (its noise is
+  removed in quadrature and printed), cross-checked with Mitsuba's ``ref_homog_multi``.
+- ``shell-single``: nebula-shell (HG g = 0.6) single scattering. Reference: our converged
+  deterministic image, checked against Mitsuba's ``ref_shell_single``.
+- ``shell-iso-multi``: nebula-shell with isotropic scattering, all orders. Reference: path
+  tracing, 4096 spp (tests/data/render/shell_iso_multi_32.npz).
+- ``slab``: DISORT case c_hg_g0.75_ssa0.9_tau1_mu0_0.5 (plane-parallel, HG 0.75, tau 1),
+  the 18 top-of-atmosphere radiances. Reference: DISORT (pydisort, nstr 128).
+- ``sky``: the noon sky dome (models/atmospheres/noon.toml at 450, 550, 650 nm), single
+  scattering, 32 x 32 fisheye. Reference: our deterministic single scattering at 1024
+  adaptive nodes and 32 Gauss-Legendre shadow nodes, 6 x 6 sub-pixel rays.
+
+Transmittance rows: the camera rays' transmittance (pixel-centre rays) by ray marching and by
+delta, ratio and residual ratio tracking, against closed forms or a 16384-step march.
+
+Times are wall seconds of a compiled call (a warm-up call first), on this machine, with the
+load average printed; errors are relative L2 against the reference named in each table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[2]
+SHARED = ROOT.parent / "shared"
+DATA = ROOT / "tests" / "data"
+BOX = [[-1.0] * 3, [1.0] * 3]
+N = 32
+
+
+def _bin(a, f):
+    h, w = a.shape[:2]
+    return a.reshape(h // f, f, w // f, f, *a.shape[2:]).mean(axis=(1, 3))
+
+
+def rel_l2(a, b):
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    return float(np.linalg.norm(a - b) / np.linalg.norm(b))
+
+
+def _timed(fn, warm=True):
+    if warm:
+        fn()
+    t0 = time.perf_counter()
+    out = fn()
+    return out, time.perf_counter() - t0
+
+
+def mitsuba_camera(n=N):
+    from ..camera import Perspective
+
+    return Perspective([0, 0, 4.0], [0, 0, 0.0], [0, 1, 0], 30.0, n, n)
+
+
+def homog_scene():
+    from .. import media, phase
+    from ..lights import PointLight
+    from ..scene import Scene
+
+    return Scene(media.Homogeneous(2.0, 0.8, phase.Isotropic(), bounds=BOX),
+                 PointLight([0, 0, 0.0], 10.0))
+
+
+def shell_scene(g=0.6):
+    from .. import media, phase
+    from ..lights import PointLight
+    from ..scene import Scene
+
+    dens = np.load(ROOT / "models/nebulae/shell_density.npy")
+    ph = phase.Isotropic() if g == 0 else phase.HenyeyGreenstein(g)
+    return Scene(media.Grid(dens, BOX, sigma_t=8.0, albedo=0.8, phase=ph),
+                 PointLight([0, 0, 0.0], 10.0))
+
+
+def sky_job(n=N):
+    import tomllib
+
+    from ..spec import parse
+
+    path = ROOT / "models/atmospheres/noon.toml"
+    doc = tomllib.loads(path.read_text())
+    wl = doc["scene"]["wavelengths_nm"]
+    text = path.read_text().replace(f"width = {doc['camera']['width']}", f"width = {n}").replace(
+        f"height = {doc['camera']['height']}", f"height = {n}").replace(
+        f"wavelengths_nm = {wl}", "wavelengths_nm = [450.0, 550.0, 650.0]")
+    return parse(text, path=str(path), base=path.parent)
+
+
+# ---------------------------------------------------------------------------------------------
+# references
+
+
+def _cached(name, fn):
+    """References that take minutes are kept in benchmarks/refs/ (delete to recompute)."""
+    p = ROOT / "benchmarks" / "refs" / f"{name}.npz"
+    if p.exists():
+        with np.load(p) as z:
+            return {k: z[k] for k in z.files}
+    out = fn()
+    p.parent.mkdir(parents=True, exist_ok=True)
+    np.savez(p, **out)
+    return out
+
+
+def _homog_single_reference(cam):
+    """Closed-form single scattering, 1024 equiangular nodes; 32 x 32 sub-pixel rays graded
+    toward the star's image (a 1/r singularity), and 128 x 128 in the 4 x 4 pixels about it,
+    where even graded rules converge slowest."""
+    import jax.numpy as jnp
+
+    from ..integrators import SingleScattering
+    from ..render import focus_of, pixel_radiance, render
+
+    scene = homog_scene()
+    integ = SingleScattering(1024, sampling="equiangular")
+    img = render(scene, cam, integ, spp=32 * 32, focus="lights")
+    fc = focus_of(scene, cam)
+    r0, c0 = int(round(fc[1])) - 2, int(round(fc[0])) - 2
+    rr, cc = (x.ravel() for x in np.meshgrid(np.arange(r0, r0 + 4), np.arange(c0, c0 + 4),
+                                             indexing="ij"))
+    f = jax.jit(lambda r, c: pixel_radiance(scene, cam, integ, None, r, c, jax.random.key(0),
+                                            128 * 128, jnp.asarray(fc)))
+    for r, c in zip(rr, cc, strict=True):
+        img[r, c] = np.asarray(f(r, c))
+    return {"mean": img}
+
+
+def _pt_reference(scene, cam, spp, passes, seed):
+    from ..integrators import PathTracer
+    from ..render import render
+
+    a = np.stack([render(scene, cam, PathTracer(64), spp=spp, key=jax.random.key(seed + p))
+                  for p in range(passes)])
+    return {"mean": a.mean(0), "stderr": a.std(0, ddof=1) / np.sqrt(passes),
+            "spp": np.array(spp * passes)}
+
+
+def references():
+    from ..integrators import SingleScattering
+    from ..render import render
+    from ..transmittance import GaussLegendre, RayMarching
+
+    refs = {}
+    cam = mitsuba_camera()
+    mit = SHARED / "reference" / "mitsuba"
+    # homog-single
+    r = _cached("homog_single_32", lambda: _homog_single_reference(cam))
+    checks = {}
+    if (mit / "analytic_homog_single.npy").exists():
+        checks["vs analytic_homog_single (4x4 binned; its 3x3 sub-pixel rays per 128-pixel)"] = \
+            rel_l2(_bin(np.load(mit / "analytic_homog_single.npy"), 4), r["mean"][..., 0])
+    refs["homog-single"] = (r["mean"], "closed-form single scattering, equiangular nodes; "
+                            "sub-pixel rays graded toward the star (128^2 near it, 32^2 "
+                            "elsewhere)", 0.0, checks)
+    # homog-multi
+    r = _cached("homog_multi_32", lambda: _pt_reference(homog_scene(), cam, 256, 16, 7000))
+    checks = {}
+    if (mit / "ref_homog_multi.npy").exists():
+        checks["vs Mitsuba ref_homog_multi (binned; its noise 16 %/4)"] = rel_l2(
+            _bin(np.load(mit / "ref_homog_multi.npy"), 4), r["mean"][..., 0])
+    refs["homog-multi"] = (r["mean"], f"path tracing, {int(r['spp'])} spp",
+                           float(np.linalg.norm(r["stderr"]) / np.linalg.norm(r["mean"])), checks)
+    # shell-single
+    r = _cached("shell_single_32", lambda: {"mean": render(
+        shell_scene(0.6), cam, SingleScattering(1024, light_cache=192, shadow=RayMarching(256)),
+        spp=64)})
+    checks = {}
+    if (mit / "ref_shell_single.npy").exists():
+        b = _bin(np.load(mit / "ref_shell_single.npy"), 4)
+        se = np.sqrt(_bin(np.load(mit / "ref_shell_single_stderr.npy") ** 2, 4) / 16)
+        checks["vs Mitsuba ref_shell_single (binned)"] = rel_l2(r["mean"][..., 0], b)
+        checks["Mitsuba binned noise"] = float(np.linalg.norm(se) / np.linalg.norm(b))
+    refs["shell-single"] = (r["mean"], "deterministic single scattering, 1024 nodes, 192^3 "
+                            "light cache, 64 sub-pixel rays", 0.0, checks)
+    # shell-iso-multi
+    p = DATA / "render" / "shell_iso_multi_32.npz"
+    with np.load(p) as z:
+        m, se, spp = z["mean"], z["stderr"], int(z["passes"]) * int(z["spp_per_pass"])
+    refs["shell-iso-multi"] = (m[..., None], f"path tracing, {spp} spp (tests/data/render)",
+                               float(np.linalg.norm(se) / np.linalg.norm(m)), {})
+    # sky
+    job = sky_job()
+    r = _cached("sky_single_32", lambda: {"mean": render(
+        job.scene, job.camera, SingleScattering(1024, sampling="adaptive",
+                                                shadow=GaussLegendre(32)), spp=36)})
+    refs["sky"] = (r["mean"], "deterministic single scattering, 1024 adaptive nodes, 32 "
+                   "Gauss-Legendre shadow nodes, 6 x 6 sub-pixel rays", 0.0, {})
+    return refs
+
+
+# ---------------------------------------------------------------------------------------------
+# methods
+
+
+def _image_methods(name, quick):
+    """(family, label, integrator, spp) rows for an image scene."""
+    from ..integrators import PathTracer, SingleScattering, SingleScatteringMC
+    from ..transmittance import GaussLegendre
+
+    rows = []
+    single = name in ("homog-single", "shell-single", "sky")
+    if single:
+        if name == "homog-single":
+            mk = [(s, spp, lambda s: SingleScattering(s, sampling="equiangular"))
+                  for s, spp in ((8, 1), (16, 4), (32, 16), (64, 64), (128, 256))]
+        elif name == "shell-single":
+            mk = [(s, spp, lambda s, lc=lc: SingleScattering(s, light_cache=lc))
+                  for s, spp, lc in ((16, 1, 32), (32, 4, 48), (64, 16, 64), (128, 16, 96),
+                                     (256, 64, 128))]
+        else:
+            mk = [(s, spp, lambda s, g=g: SingleScattering(s, sampling="adaptive",
+                                                           shadow=GaussLegendre(g)))
+                  for s, spp, g in ((16, 1, 8), (32, 1, 12), (64, 4, 16), (128, 16, 24),
+                                    (256, 16, 32))]
+        for s, spp, f in mk[: 3 if quick else None]:
+            rows.append(("single scattering (deterministic)", f"{s} nodes, {spp} spp", f(s), spp))
+        for spp in (4, 16, 64)[: 2 if quick else None]:
+            rows.append(("single scattering (Monte Carlo)", f"{spp} spp", SingleScatteringMC(),
+                         spp))
+            rows.append(("path tracing (1 bounce)", f"{spp} spp", PathTracer(1), spp))
+        return rows
+    for spp in (16, 64, 256)[: 2 if quick else None]:
+        rows.append(("path tracing", f"{spp} spp", PathTracer(64), spp))
+    try:
+        from ..integrators._radiosity import VolumetricRadiosity
+    except ImportError:
+        VolumetricRadiosity = None
+    if VolumetricRadiosity is not None and name in ("homog-multi", "shell-iso-multi"):
+        for c, s, spp in ((8, 32, 1), (16, 64, 4), (24, 128, 16), (32, 256, 16))[
+                : 2 if quick else None]:
+            rows.append(("radiosity", f"{c}^3 cells, {s} nodes, {spp} spp",
+                         VolumetricRadiosity(cells=c, num_steps=s), spp))
+    try:
+        from ..integrators import _photon
+    except ImportError:
+        _photon = None
+    if _photon is not None and name in ("homog-multi", "shell-iso-multi"):
+        rows += _photon_rows(_photon, quick)
+    return rows
+
+
+def _photon_rows(mod, quick):
+    """Photon counts x4 per row; the beam radius shrinks as n^(-1/4) from 0.08 at 8192 and k-NN
+    grows k with a search cap 1.5 (k/n)^(1/3) (the settings of pmastro.bench.photon)."""
+    rows = []
+    for i, n in enumerate((2**13, 2**15, 2**17)[: 2 if quick else None]):
+        k = (16, 32, 48)[i]
+        rows.append(("photon map k-NN", f"{n} photons, k={k}",
+                     mod.PhotonMapKNN(n_photons=n, k=k, max_radius=1.5 * (k / n) ** (1 / 3)), 1))
+        r = 0.08 * (n / 2**13) ** -0.25
+        rows.append(("photon beam estimate", f"{n} photons, r={r:.3g}",
+                     mod.PhotonMapBeam(n_photons=n, radius=r), 1))
+    return rows
+
+
+def run_image_scene(name, ref, quick, noise=0.0):
+    from ..render import render
+
+    scene, cam = _scene_camera(name)
+    out = []
+    for fam, label, integ, spp in _image_methods(name, quick):
+        try:
+            fn = lambda integ=integ, spp=spp: render(scene, cam, integ, spp=spp,  # noqa: E731
+                                                     key=jax.random.key(1))
+            img, t_first = _timed(fn, warm=False)
+            if t_first < 60:
+                img, t = _timed(fn, warm=False)
+                note = ""
+            else:
+                t, note = t_first, " (incl. compile)"
+        except (TypeError, ValueError) as e:
+            out.append([name, fam, label, "n/a", "n/a", "n/a", f"not applicable: {e}"[:120]])
+            continue
+        except Exception as e:  # noqa: BLE001 - a failing row is reported, not fatal
+            out.append([name, fam, label, "n/a", "n/a", "n/a",
+                        f"failed: {type(e).__name__}: {e}"[:160]])
+            print(out[-1], flush=True)
+            continue
+        e = rel_l2(img, ref)
+        out.append([name, fam, label + note, t, e, float(np.sqrt(max(e**2 - noise**2, 0.0))),
+                    ""])
+        print(out[-1], flush=True)
+    return out
+
+
+def _scene_camera(name):
+    if name.startswith("homog"):
+        return homog_scene(), mitsuba_camera()
+    if name == "shell-single":
+        return shell_scene(0.6), mitsuba_camera()
+    if name == "shell-iso-multi":
+        return shell_scene(0.0), mitsuba_camera()
+    job = sky_job()
+    return job.scene, job.camera
+
+
+def transmittance_rows(quick):
+    """T of the camera rays (pixel centres) by every transmittance estimator."""
+    import jax.numpy as jnp
+
+    from ..transmittance import (
+        DeltaTracking,
+        Exact,
+        RatioTracking,
+        RayMarching,
+        ResidualRatioTracking,
+    )
+
+    rows = []
+    for name in ("homog-single", "shell-single", "sky"):
+        scene, cam = _scene_camera(name)
+        m = scene.medium
+        rr, cc = (x.ravel() for x in np.meshgrid(np.arange(cam.height), np.arange(cam.width),
+                                                 indexing="ij"))
+        o, d, _ = jax.vmap(lambda r, c, cam=cam: cam.pixel_ray(r, c, 0.5, 0.5))(jnp.asarray(rr),
+                                                                      jnp.asarray(cc))
+        ref_est = Exact() if m.has_exact_optical_depth else RayMarching(16384)
+        tmax = 1e30 if scene.surface is None else 2e5
+        T = lambda est, spp, o=o, d=d, m=m, tmax=tmax: jax.jit(jax.vmap(  # noqa: E731
+            lambda oo, dd, k: jax.vmap(lambda kk: est(m, oo, dd, tmax, kk).T)(
+                jax.random.split(k, spp)).mean(0)))(o, d, jax.random.split(jax.random.key(3),
+                                                                            o.shape[0]))
+        ref = np.asarray(T(ref_est, 1))
+        label = "closed form" if m.has_exact_optical_depth else "16384-step march"
+        ests = [("ray marching", f"{s} steps", RayMarching(s), 1) for s in (16, 64, 256)]
+        for spp in (4, 64):
+            ests += [("delta tracking", f"{spp} samples", DeltaTracking(), spp),
+                     ("ratio tracking", f"{spp} samples", RatioTracking(), spp),
+                     ("residual ratio tracking", f"{spp} samples", ResidualRatioTracking(), spp)]
+        for fam, lab, est, spp in ests:
+            f = lambda est=est, spp=spp, T=T: np.asarray(T(est, spp))  # noqa: E731
+            val, t = _timed(f)
+            e = rel_l2(val, ref)
+            rows.append([name + " (camera-ray T)", fam, lab, t, e, e, label])
+    return rows
+
+
+def slab_rows(quick):
+    from ..integrators import PathTracer
+    from ..planeparallel import solve
+    from ..planeparallel._cli import outputs, parse_case
+
+    case = _slab_case()
+    ref = np.asarray(case["outputs"]["toa_up_I"])
+    lay, kw = parse_case(case, 0)
+    rows = []
+    for n in (4, 8, 16, 32):
+        f = lambda n=n: np.asarray(outputs(solve(lay, nstr=n, **kw), kw["mu0"],  # noqa: E731
+                                           kw["fbeam"])["toa_up_I"])
+        val, t = _timed(f)
+        e = rel_l2(val, ref)
+        rows.append(["slab", "plane-parallel (discrete ordinates)", f"nstr {n}", t, e, e,
+                     "DISORT nstr 128"])
+    scene, dirs = slab_scene(case)
+    for spp in (1024, 4096, 16384)[: 2 if quick else None]:
+        f = lambda spp=spp: slab_pt(scene, dirs, spp, PathTracer(200))  # noqa: E731
+        val, t = _timed(f)
+        e = rel_l2(val.reshape(ref.shape), ref)
+        rows.append(["slab", "path tracing", f"{spp} paths per direction", t, e, e,
+                     "DISORT nstr 128"])
+    return rows
+
+
+def _slab_case():
+    cases = json.loads((DATA / "disort" / "cases.json").read_text())
+    return next(c for c in cases if c["id"] == "c_hg_g0.75_ssa0.9_tau1_mu0_0.5")
+
+
+def slab_scene(case):
+    from .. import media, phase
+    from ..lights import DirectionalLight
+    from ..scene import Scene
+
+    inp = case["inputs"]
+    layer = inp["layers"][0]
+    g = layer["components"][0]["g"]
+    mu0 = inp["mu0"]
+    slab = media.Homogeneous(layer["dtau"], layer["ssa"], phase.HenyeyGreenstein(g),
+                             bounds=[[-1e4, -1e4, 0.0], [1e4, 1e4, 1.0]])
+    scene = Scene(slab, DirectionalLight([np.sqrt(1 - mu0**2), 0.0, mu0], inp["fbeam"]))
+    dirs = []
+    for dphi in inp["view_dphi_deg"]:
+        for mu in inp["view_mu"]:
+            s = np.sqrt(1 - mu**2)
+            # camera ray = minus the upwelling direction; DISORT's dphi = 0 is the forward
+            # half plane: cos(scattering angle) = -mu mu0 + s s0 cos(dphi) with the sun on +x
+            dirs.append([s * np.cos(np.radians(dphi)), s * np.sin(np.radians(dphi)), -mu])
+    return scene, np.asarray(dirs)
+
+
+def slab_pt(scene, dirs, spp, integ):
+    import jax.numpy as jnp
+
+    o = jnp.array([0.0, 0.0, 2.0])
+
+    def one(d, k):
+        ks = jax.random.split(k, spp)
+        return jax.vmap(lambda kk: integ.radiance(scene, o - 0.0 * d, d, kk, None))(ks)[:, 0]
+
+    f = jax.jit(jax.vmap(one))
+    return np.asarray(f(jnp.asarray(dirs), jax.random.split(jax.random.key(5), len(dirs)))
+                      ).mean(1)
+
+
+# ---------------------------------------------------------------------------------------------
+# method = "auto"
+
+IMAGE_SCENES = ("homog-single", "homog-multi", "shell-single", "shell-iso-multi", "sky")
+MAX_AUTO_S = 900.0  # auto may not choose a render predicted to take longer
+ORDERS = {"homog-single": 1, "shell-single": 1, "sky": 1, "homog-multi": "all",
+          "shell-iso-multi": "all"}
+
+
+def auto_rows(refs, tolerances, scenes=IMAGE_SCENES):
+    from .. import auto
+    from ..render import render
+
+    out = []
+    for name in scenes:
+        scene, cam = _scene_camera(name)
+        ref, _, noise, _ = refs[name]
+        for tol in tolerances:
+            t0 = time.perf_counter()
+            try:
+                ch = auto.choose(scene, cam, tol, orders=ORDERS[name], max_seconds=MAX_AUTO_S)
+            except Exception as e:  # noqa: BLE001 - ToleranceError or a failure: reported
+                out.append([name, tol, "none", f"{type(e).__name__}: {e}"[:200], "-", "-",
+                            "-", time.perf_counter() - t0])
+                print(out[-1], flush=True)
+                continue
+            wall_choose = time.perf_counter() - t0
+            fn = lambda ch=ch, scene=scene, cam=cam: render(  # noqa: E731
+                scene, cam, ch.integrator, spp=ch.spp, key=jax.random.key(2), focus="lights",
+                focus_spp=ch.settings.get("focus_spp"))
+            img, t_render = _timed(fn, warm=t_choose_ok(ch))
+            err = rel_l2(img, ref)
+            err_c = float(np.sqrt(max(err**2 - noise**2, 0.0)))
+            out.append([name, tol, ch.method, ", ".join(f"{k}={v}" for k, v in
+                                                       ch.settings.items()),
+                        ch.predicted_error, err_c, ch.pilot_seconds + t_render,
+                        wall_choose + t_render])
+            print(out[-1], flush=True)
+    case = _slab_case()
+    from ..planeparallel._cli import parse_case
+
+    lay, kw = parse_case(case, 0)
+    refv = np.asarray(case["outputs"]["toa_up_I"])
+    for tol in tolerances:
+        t0 = time.perf_counter()
+        sol, ch = auto.choose_planeparallel(lay, tol, **kw)
+        wall = time.perf_counter() - t0
+        from ..planeparallel import solve
+
+        n = ch.settings["nstr"]
+        # the ladder's solves up to the rung above the choice, compiled (the choice is one of
+        # them, so there is no separate render)
+        t = sum(_timed(lambda m=m: np.asarray(solve(lay, nstr=m, **kw).toa_up_I))[1]
+                for m in (4, 8, 16, 32, 64, 128) if m <= 2 * n)
+        out.append(["slab", tol, ch.method, f"nstr={n}", ch.predicted_error,
+                    rel_l2(np.asarray(sol.toa_up_I), refv), t, wall])
+    return out
+
+
+def t_choose_ok(ch):
+    """Warm the final render up first (so its time excludes compilation) unless it is long."""
+    return ch.predicted_seconds < 60
+
+
+# ---------------------------------------------------------------------------------------------
+
+
+def _plots(rows, auto, path_prefix):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    scenes = []
+    for r in rows:
+        if r[0] not in scenes:
+            scenes.append(r[0])
+    paths = []
+    ncol = 3
+    nrow = -(-len(scenes) // ncol)
+    fig, axes = plt.subplots(nrow, ncol, figsize=(5 * ncol, 4 * nrow), squeeze=False)
+    for ax, sc in zip(axes.ravel(), scenes, strict=False):
+        fams = {}
+        for r in rows:
+            if r[0] == sc and isinstance(r[3], float) and r[5] > 0:
+                fams.setdefault(r[1], []).append((r[3], r[5]))
+        for fam, pts in fams.items():
+            pts.sort()
+            ax.loglog(*zip(*pts, strict=True), "o-", label=fam, ms=4)
+        for a in auto:
+            if a[0] == sc and isinstance(a[5], float) and a[5] > 0:
+                ax.loglog(a[6], a[5], "k*", ms=10)
+                ax.axhline(a[1], color="0.8", lw=0.6, ls="--")
+        ax.set_title(sc, fontsize=9)
+        ax.set_xlabel("wall s")
+        ax.set_ylabel("rel L2 error")
+        ax.legend(fontsize=6)
+    for ax in axes.ravel()[len(scenes):]:
+        ax.axis("off")
+    fig.tight_layout()
+    p = f"{path_prefix}.png"
+    fig.savefig(p, dpi=110)
+    paths.append(p)
+    return paths
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="pmastro bench report", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--quick", action="store_true", help="fewer settings per method")
+    p.add_argument("--out", default=str(ROOT / "benchmarks" / "RESULTS_report.md"))
+    p.add_argument("--plot", default=str(ROOT / "benchmarks" / "report_error_time"))
+    p.add_argument("--scenes", default=",".join(IMAGE_SCENES + ("slab",)))
+    p.add_argument("--tolerances", default="1e-1,1e-2,1e-3")
+    p.add_argument("--no-auto", action="store_true")
+    a = p.parse_args(argv)
+    jax.config.update("jax_enable_x64", True)
+    from ._util import machine_description, markdown_table
+
+    machine = machine_description()
+    scenes = a.scenes.split(",")
+    refs = references()
+    rows = []
+    for name in scenes:
+        if name in IMAGE_SCENES:
+            rows += run_image_scene(name, refs[name][0], a.quick, refs[name][2])
+    if "slab" in scenes:
+        rows += slab_rows(a.quick)
+    rows += transmittance_rows(a.quick)
+    tols = [float(t) for t in a.tolerances.split(",")]
+    auto = [] if a.no_auto else auto_rows(refs, tols, [s for s in scenes if s in IMAGE_SCENES])
+    for r in auto:  # best fixed method meeting the tolerance
+        fixed = [x for x in rows if x[0] == r[0] and isinstance(x[3], float) and x[5] <= r[1]]
+        best = min(fixed, key=lambda x: x[3]) if fixed else None
+        r += [f"{best[1]}, {best[2]}: {best[3]:.3g} s" if best else "none meets it",
+              f"{r[6] / best[3]:.2g}" if best and isinstance(r[6], float) else "-"]
+    ref_lines = []
+    for name in scenes:
+        if name in refs:
+            _, what, noise, checks = refs[name]
+            extra = "; ".join(f"{k}: {v:.3g}" for k, v in checks.items())
+            ref_lines.append(f"- **{name}**: {what}; its own noise (rel L2) {noise:.2g}"
+                             + (f"; {extra}" if extra else ""))
+    if "slab" in scenes:
+        ref_lines.append("- **slab**: DISORT (pydisort 1.8.13, cdisort), nstr 128, the 18 "
+                         "TOA radiances (3 azimuths x 6 view cosines)")
+    plots = _plots(rows, auto, a.plot)
+    text = "\n".join([
+        "## All methods: error against time, and `method = \"auto\"`", "",
+        f"Machine: {machine}",
+        f"Command: `pmastro bench report{' --quick' if a.quick else ''}`"
+        " (from the repository root; about 30 minutes)", "",
+        "Errors are relative L2 against the reference of each scene (below); where the "
+        "reference is itself noisy its noise is also removed in quadrature (that column decides "
+        "what meets a tolerance). Times are wall seconds of a compiled call (a first call "
+        "compiles) unless marked.", "",
+        "References:", *ref_lines, "",
+        markdown_table(["scene", "method", "settings", "wall s", "rel L2",
+                        "rel L2 (ref noise removed)", "note"], rows), "",
+        "### `method = \"auto\"`", "",
+        "Auto time = pilot run seconds (compilation excluded, as for the fixed rows) + the "
+        "render with the chosen settings; the last column divides it by the fastest fixed row "
+        "of the table above that meets the same tolerance. Wall = with compilation.", "",
+        markdown_table(["scene", "tolerance", "chosen", "settings", "predicted error",
+                        "measured error", "auto s", "auto wall s", "best fixed method meeting it",
+                        "auto / best"], auto) if auto else "(not run)", "",
+        *[f"![error against time]({Path(x).name})" for x in plots], ""])
+    print(text)
+    from ..io import atomic_write
+
+    with atomic_write(a.out, "w") as fh:
+        fh.write(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

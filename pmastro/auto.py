@@ -285,12 +285,32 @@ def _families(scene, orders, tol, probe):
     radiosity = _radiosity_family(scene, probe)
     if radiosity is not None:
         fams.append(radiosity)
+    beam = _beam_family(scene)
+    if beam is not None:
+        fams.append(beam)
     fams.append(_Family("path-tracing", {"spp": [16]},
                         lambda s: (PathTracer(64), s["spp"]), deterministic=False,
                         reason=why + ": unbiased Monte Carlo"))
     for f in fams:
         f.reason = f.reason or why
     return fams
+
+
+def _beam_family(scene):
+    from .integrators import PhotonMapBeam
+
+    m = scene.medium
+    if m.emits or scene.surface is not None or scene.environment is not None or not (
+            scene.lights) or m.bounds is None or not np.all(np.isfinite(np.asarray(m.bounds))):
+        return None
+    ext = float(np.max(np.asarray(m.bounds)[1] - np.asarray(m.bounds)[0]))
+    # photon counts x4 per rung, the radius shrinking as n^(-1/4) from 4 % of the extent
+    levels = list(range(6))
+    return _Family("photon-beam", {"level": levels},
+                   lambda s: (PhotonMapBeam(n_photons=2**13 * 4 ** s["level"],
+                                            radius=0.04 * ext * 4.0 ** (-s["level"] / 4)), 1),
+                   reason="all orders: photon beams for multiple scattering + exact single "
+                          "scattering")
 
 
 def _radiosity_family(scene, probe):
@@ -347,10 +367,10 @@ def _probe(scene, camera):
             "focus": focus_of(scene, camera) is not None}
 
 
-def _ladder_det(pilot, fam, tol, rows, cols, w):
+def _ladder_det(pilot, fam, tol, rows, cols, w, budget=float("inf")):
     """Greedy ascent over the settings' ladders on the pilot pixels; returns (settings,
     predicted error, predicted seconds), or (None, error estimate, inf) when a ladder ends
-    first."""
+    first or the predicted time passes ``budget`` (the ascent only gets dearer)."""
     target = SAFETY * tol
     lad = fam.dims
     cache = {}
@@ -367,6 +387,9 @@ def _ladder_det(pilot, fam, tol, rows, cols, w):
     last = dict.fromkeys(lad)
     while True:
         base, t_base = run(levels)
+        integ, spp = fam.make({k: v[levels[k]] for k, v in lad.items()})
+        if pilot.prepare(integ)[1] + pilot.last_full_s > budget:
+            return None, float("inf"), float("inf")
         est = {}
         for k, v in lad.items():
             if levels[k] + 1 >= len(v):
@@ -426,8 +449,8 @@ def choose(scene, camera, tolerance, *, orders="all", pilot_pixels: int = 64, ke
     probe = _probe(scene, camera)
     fams = _families(scene, orders, tol, probe)
     pilot = _Pilot(scene, camera, key)
-    # preview at the cheapest settings of the first family, for the pilot-pixel weights
-    f0 = fams[0]
+    # preview at cheap settings (Monte Carlo at 4 spp if a candidate), for the pilot weights
+    f0 = next((f for f in fams if not f.deterministic), fams[0])
     integ0, spp0 = f0.make({k: v[min(2, len(v) - 1)] if k == "steps" else v[0]
                             for k, v in f0.dims.items()})
     H, W = camera.height, camera.width
@@ -436,9 +459,11 @@ def choose(scene, camera, tolerance, *, orders="all", pilot_pixels: int = 64, ke
     rows, cols, w = _pilot_sample(prev.reshape(H, W, -1), min(pilot_pixels, H * W))
     cands = []
     best = None
+    fams = sorted(fams, key=lambda f: f.deterministic)  # Monte Carlo first: a cheap bound
     for fam in fams:
         if fam.deterministic:
-            settings, err, secs = _ladder_det(pilot, fam, tol, rows, cols, w)
+            settings, err, secs = _ladder_det(pilot, fam, tol, rows, cols, w,
+                                              best[3] if best is not None else max_seconds)
         else:
             settings, err, secs = _ladder_mc(pilot, fam, tol, rows, cols, w)
         ok = settings is not None and err <= SAFETY * tol * 1.0000001 and secs <= max_seconds

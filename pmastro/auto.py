@@ -21,7 +21,8 @@ The rule, in four steps (each measured in ``benchmarks/RESULTS_report.md``):
    else raise the setting with the largest error removed per pilot second. (Setting each knob
    alone from a cheap start fails: errors of different settings cancel, e.g. footprint against
    quadrature error near a point light.) Monte Carlo methods: the per-pixel variance from
-   independent pilot passes gives spp = sum var / (safety tol ||I||)^2.
+   independent pilot passes gives spp = MC_MARGIN sum var / (safety tol ||I||)^2 (MC_MARGIN = 4:
+   heavy-tailed estimators, e.g. next-event estimation near a star, hide variance from a pilot).
 4. **Cost**: pilot seconds per pixel (compilation excluded, timed on compiled programs) x
    pixels, plus the once-per-render ``prepare`` seconds; the cheapest candidate predicted to
    meet the tolerance wins. If none does, a :class:`ToleranceError` names the best prediction.
@@ -47,6 +48,7 @@ from .render import focus_of, pixel_radiance, render
 from .transmittance import GaussLegendre, RayMarching
 
 SAFETY = 0.5
+MC_MARGIN = 4.0
 
 
 class ToleranceError(ValueError):
@@ -239,7 +241,7 @@ def _single_point_light_inside(scene):
     return bool(np.all(p >= b[0]) and np.all(p <= b[1]))
 
 
-def _families(scene, orders, tol, probe):
+def _families(scene, camera, orders, tol, probe):
     m = scene.medium
     steps = [8, 16, 32, 64, 128, 256, 512, 1024, 2048, 4096]
     spps = [1, 4, 16, 36, 64, 144, 256, 576, 1024, 2304, 4096]  # n x n, n even
@@ -282,10 +284,10 @@ def _families(scene, orders, tol, probe):
                 reason=why + f"; {sampling} nodes"))
         return fams
     why = f"all orders (albedo x tau = {ms_bound:.2g})"
-    radiosity = _radiosity_family(scene, probe)
+    radiosity = _radiosity_family(scene, camera)
     if radiosity is not None:
         fams.append(radiosity)
-    beam = _beam_family(scene)
+    beam = _beam_family(scene, camera)
     if beam is not None:
         fams.append(beam)
     fams.append(_Family("path-tracing", {"spp": [16]},
@@ -296,7 +298,7 @@ def _families(scene, orders, tol, probe):
     return fams
 
 
-def _beam_family(scene):
+def _beam_family(scene, camera):
     from .integrators import PhotonMapBeam
 
     m = scene.medium
@@ -305,15 +307,19 @@ def _beam_family(scene):
         return None
     ext = float(np.max(np.asarray(m.bounds)[1] - np.asarray(m.bounds)[0]))
     # photon counts x4 per rung, the radius shrinking as n^(-1/4) from 4 % of the extent
-    levels = list(range(6))
-    return _Family("photon-beam", {"level": levels},
+    levels = list(range(5))
+    dims = {"level": levels, "spp": [1, 4, 16, 36, 64]}
+    if focus_of(scene, camera) is not None:
+        dims["focus_spp"] = [16, 256, 1024, 4096, 16384]
+    return _Family("photon-beam", dims,
                    lambda s: (PhotonMapBeam(n_photons=2**13 * 4 ** s["level"],
-                                            radius=0.04 * ext * 4.0 ** (-s["level"] / 4)), 1),
+                                            radius=0.04 * ext * 4.0 ** (-s["level"] / 4)),
+                              s["spp"]),
                    reason="all orders: photon beams for multiple scattering + exact single "
                           "scattering")
 
 
-def _radiosity_family(scene, probe):
+def _radiosity_family(scene, camera):
     try:
         from .integrators._radiosity import VolumetricRadiosity
     except ImportError:
@@ -325,8 +331,11 @@ def _radiosity_family(scene, probe):
             and all(isinstance(li, PointLight) for li in scene.lights) and scene.lights
             and not m.emits and scene.surface is None):
         return None
-    return _Family("radiosity", {"cells": [8, 12, 16, 24, 32], "steps": [32, 64, 128, 256, 512],
-                                 "spp": [1, 4, 16, 64, 256]},
+    dims = {"cells": [8, 12, 16, 24, 32], "steps": [32, 64, 128, 256, 512],
+            "spp": [1, 4, 16, 36, 64]}
+    if focus_of(scene, camera) is not None:
+        dims["focus_spp"] = [16, 256, 1024, 4096, 16384]
+    return _Family("radiosity", dims,
                    lambda s: (VolumetricRadiosity(cells=s["cells"], num_steps=s["steps"]),
                               s["spp"]),
                    reason="all orders, isotropic scattering in a grid: zonal radiosity for the "
@@ -429,7 +438,9 @@ def _ladder_mc(pilot, fam, tol, rows, cols, w, passes=8):
     var_spp = a.var(0, ddof=1) * spp0  # per-sample variance of one pixel's estimate
     num = np.sum(w * np.sum(var_spp, -1))
     den = np.sum(w * np.sum(mean**2, -1))
-    spp = int(math.ceil(num / ((SAFETY * tol) ** 2 * den))) if den > 0 else spp0
+    # x MC_MARGIN: next-event estimation near a point light is heavy-tailed, and 8 pilot
+    # passes underestimate its variance (measured 8x on the homogeneous cube)
+    spp = int(math.ceil(MC_MARGIN * num / ((SAFETY * tol) ** 2 * den))) if den > 0 else spp0
     spp = max(1, spp)
     n_pix = pilot.camera.height * pilot.camera.width
     secs = run / (passes * spp0 * len(rows)) * n_pix * spp
@@ -447,7 +458,7 @@ def choose(scene, camera, tolerance, *, orders="all", pilot_pixels: int = 64, ke
     if scene.medium is None:
         raise ToleranceError("the scene has no medium: nothing for method='auto' to choose.")
     probe = _probe(scene, camera)
-    fams = _families(scene, orders, tol, probe)
+    fams = _families(scene, camera, orders, tol, probe)
     pilot = _Pilot(scene, camera, key)
     # preview at cheap settings (Monte Carlo at 4 spp if a candidate), for the pilot weights
     f0 = next((f for f in fams if not f.deterministic), fams[0])

@@ -271,12 +271,20 @@ def _photon_rows(mod, quick):
     return rows
 
 
-def run_image_scene(name, ref, quick, noise=0.0):
+def run_image_scene(name, ref, quick, noise=0.0, cache=None):
+    """Rows of every fixed method on one scene; rows already in ``cache`` (a dict keyed by
+    (scene, method, settings), from ``--rows-cache``) are reused, new ones appended to it."""
     from ..render import render
 
     scene, cam = _scene_camera(name)
     out = []
     for fam, label, integ, spp in _image_methods(name, quick):
+        if cache is not None:
+            hit = [r for k, r in cache.items() if k[:2] == (name, fam) and
+                   k[2].split(" (")[0] == label]
+            if hit:
+                out.append(hit[0])
+                continue
         try:
             fn = lambda integ=integ, spp=spp: render(scene, cam, integ, spp=spp,  # noqa: E731
                                                      key=jax.random.key(1))
@@ -298,6 +306,8 @@ def run_image_scene(name, ref, quick, noise=0.0):
         out.append([name, fam, label + note, t, e, float(np.sqrt(max(e**2 - noise**2, 0.0))),
                     ""])
         print(out[-1], flush=True)
+        if cache is not None:
+            cache.add(out[-1])
     return out
 
 
@@ -424,7 +434,7 @@ def slab_pt(scene, dirs, spp, integ):
 # method = "auto"
 
 IMAGE_SCENES = ("homog-single", "homog-multi", "shell-single", "shell-iso-multi", "sky")
-MAX_AUTO_S = 900.0  # auto may not choose a render predicted to take longer
+MAX_AUTO_S = 120.0  # auto may not choose a render predicted to take longer
 ORDERS = {"homog-single": 1, "shell-single": 1, "sky": 1, "homog-multi": "all",
           "shell-iso-multi": "all"}
 
@@ -526,6 +536,21 @@ def _plots(rows, auto, path_prefix):
     return paths
 
 
+class _RowCache(dict):
+    def __init__(self, path):
+        super().__init__()
+        self.path = Path(path)
+        if self.path.exists():
+            for line in self.path.read_text().splitlines():
+                r = json.loads(line)
+                self[tuple(r[:3])] = r
+
+    def add(self, r):
+        self[tuple(r[:3])] = r
+        with open(self.path, "a", encoding="utf-8") as fh:
+            fh.write(json.dumps(r) + "\n")
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="pmastro bench report", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -535,6 +560,9 @@ def main(argv=None) -> int:
     p.add_argument("--scenes", default=",".join(IMAGE_SCENES + ("slab",)))
     p.add_argument("--tolerances", default="1e-1,1e-2,1e-3")
     p.add_argument("--no-auto", action="store_true")
+    p.add_argument("--rows-cache", default=None,
+                   help="JSON-lines file of measured fixed-method rows: reused, new rows "
+                        "appended (a long report resumes where it stopped)")
     a = p.parse_args(argv)
     jax.config.update("jax_enable_x64", True)
     from ._util import machine_description, markdown_table
@@ -543,9 +571,10 @@ def main(argv=None) -> int:
     scenes = a.scenes.split(",")
     refs = references()
     rows = []
+    cache = _RowCache(a.rows_cache) if a.rows_cache else None
     for name in scenes:
         if name in IMAGE_SCENES:
-            rows += run_image_scene(name, refs[name][0], a.quick, refs[name][2])
+            rows += run_image_scene(name, refs[name][0], a.quick, refs[name][2], cache)
     if "slab" in scenes:
         rows += slab_rows(a.quick)
     rows += transmittance_rows(a.quick)

@@ -86,7 +86,9 @@ def read_fits(path: Path, hdu=0):
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", AstropyWarning)  # FITSFixedWarning & co
-            with fits.open(path, memmap=False) as hd:
+            # our own handle: astropy leaves its file unclosed when a corrupted file fails
+            # half-way through opening (a ResourceWarning at garbage collection)
+            with open(path, "rb") as fh, fits.open(fh, memmap=False) as hd:
                 h = hd[hdu]
                 if h.data is None:
                     raise ValueError(f"HDU {hdu} holds no image data")

@@ -309,8 +309,6 @@ def _beam_family(scene, camera):
     # photon counts x4 per rung, the radius shrinking as n^(-1/4) from 4 % of the extent
     levels = list(range(5))
     dims = {"level": levels, "spp": [1, 4, 16, 36, 64]}
-    if focus_of(scene, camera) is not None:
-        dims["focus_spp"] = [16, 256, 1024, 4096, 16384]
     return _Family("photon-beam", dims,
                    lambda s: (PhotonMapBeam(n_photons=2**13 * 4 ** s["level"],
                                             radius=0.04 * ext * 4.0 ** (-s["level"] / 4)),
@@ -331,12 +329,10 @@ def _radiosity_family(scene, camera):
             and all(isinstance(li, PointLight) for li in scene.lights) and scene.lights
             and not m.emits and scene.surface is None):
         return None
-    dims = {"cells": [8, 12, 16, 24, 32], "steps": [32, 64, 128, 256, 512],
-            "spp": [1, 4, 16, 36, 64]}
-    if focus_of(scene, camera) is not None:
-        dims["focus_spp"] = [16, 256, 1024, 4096, 16384]
+    # gather nodes tied to the cells (a rung each), to keep the pilot's compilations few
+    dims = {"cells": [8, 12, 16, 24, 32], "spp": [1, 4, 16, 36, 64]}
     return _Family("radiosity", dims,
-                   lambda s: (VolumetricRadiosity(cells=s["cells"], num_steps=s["steps"]),
+                   lambda s: (VolumetricRadiosity(cells=s["cells"], num_steps=8 * s["cells"]),
                               s["spp"]),
                    reason="all orders, isotropic scattering in a grid: zonal radiosity for the "
                           "multiply scattered part + exact single scattering")

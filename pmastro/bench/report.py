@@ -434,12 +434,15 @@ def slab_pt(scene, dirs, spp, integ):
 # method = "auto"
 
 IMAGE_SCENES = ("homog-single", "homog-multi", "shell-single", "shell-iso-multi", "sky")
-MAX_AUTO_S = 120.0  # auto may not choose a render predicted to take longer
+MAX_AUTO_S = 60.0  # auto may not choose a render predicted to take longer
 ORDERS = {"homog-single": 1, "shell-single": 1, "sky": 1, "homog-multi": "all",
           "shell-iso-multi": "all"}
 
 
-def auto_rows(refs, tolerances, scenes=IMAGE_SCENES):
+def auto_rows(refs, tolerances, scenes=IMAGE_SCENES, fixed=()):
+    """``fixed``: the fixed-method rows; on all-orders scenes a tolerance that no fixed method
+    of the table reaches is not attempted (the report says so): every all-orders candidate's
+    pilot climbs its ladders with a global prepare per rung, minutes each on this machine."""
     from .. import auto
     from ..render import render
 
@@ -448,6 +451,12 @@ def auto_rows(refs, tolerances, scenes=IMAGE_SCENES):
         scene, cam = _scene_camera(name)
         ref, _, noise, _ = refs[name]
         for tol in tolerances:
+            best = min((x[5] for x in fixed if x[0] == name and isinstance(x[5], float)),
+                       default=None)
+            if ORDERS[name] == "all" and best is not None and max(best, noise) > tol:
+                out.append([name, tol, "not run", f"no fixed method reaches it (best "
+                            f"{best:.2g}; reference noise {noise:.2g})", "-", "-", "-", "-"])
+                continue
             t0 = time.perf_counter()
             try:
                 ch = auto.choose(scene, cam, tol, orders=ORDERS[name], max_seconds=MAX_AUTO_S)
@@ -463,6 +472,8 @@ def auto_rows(refs, tolerances, scenes=IMAGE_SCENES):
             img, t_render = _timed(fn, warm=t_choose_ok(ch))
             err = rel_l2(img, ref)
             err_c = float(np.sqrt(max(err**2 - noise**2, 0.0)))
+            if noise > tol:  # the reference cannot tell whether the tolerance is met
+                err_c = f"{err_c:.2g} (unverifiable: reference noise {noise:.2g} > tolerance)"
             out.append([name, tol, ch.method, ", ".join(f"{k}={v}" for k, v in
                                                        ch.settings.items()),
                         ch.predicted_error, err_c, ch.pilot_seconds + t_render,
@@ -579,9 +590,12 @@ def main(argv=None) -> int:
         rows += slab_rows(a.quick)
     rows += transmittance_rows(a.quick)
     tols = [float(t) for t in a.tolerances.split(",")]
-    auto = [] if a.no_auto else auto_rows(refs, tols, [s for s in scenes if s in IMAGE_SCENES])
-    for r in auto:  # best fixed method meeting the tolerance
-        fixed = [x for x in rows if x[0] == r[0] and isinstance(x[3], float) and x[5] <= r[1]]
+    auto = [] if a.no_auto else auto_rows(refs, tols, [s for s in scenes if s in IMAGE_SCENES],
+                                          rows)
+    noise_of = {k: v[2] for k, v in refs.items()}
+    for r in auto:  # best fixed method meeting the tolerance (where the reference can tell)
+        fixed = [x for x in rows if x[0] == r[0] and isinstance(x[3], float) and x[5] <= r[1]
+                 and noise_of.get(r[0], 0.0) <= r[1]]
         best = min(fixed, key=lambda x: x[3]) if fixed else None
         r += [f"{best[1]}, {best[2]}: {best[3]:.3g} s" if best else "none meets it",
               f"{r[6] / best[3]:.2g}" if best and isinstance(r[6], float) else "-"]

@@ -84,8 +84,8 @@ def check_tolerance(tolerance) -> float:
     return float(tolerance)
 
 
-def _check_orders(orders):
-    if orders not in (1, "all"):
+def check_orders(orders):
+    if isinstance(orders, bool) or orders not in (1, "all"):
         raise ValueError(f"orders={orders!r} is not allowed: 1 (single scattering) or 'all'.")
     return orders
 
@@ -448,7 +448,7 @@ def choose(scene, camera, tolerance, *, orders="all", pilot_pixels: int = 64, ke
     """The cheapest method and settings predicted to meet ``tolerance`` (relative L2 of the
     image); see the module docstring for the rule."""
     tol = check_tolerance(tolerance)
-    orders = _check_orders(orders)
+    orders = check_orders(orders)
     key = jax.random.key(12345) if key is None else key
     t_start = time.perf_counter()
     if scene.medium is None:

@@ -42,25 +42,10 @@ def main(argv=None) -> int:
         if not rest or rest[0] not in benches:
             print(f"usage: pmastro bench {{{','.join(benches)}}} [...]", file=sys.stderr)
             return 2
+        import importlib
+
         what, rest = rest[0], rest[1:]
-        if what == "transmittance":
-            from .bench.transmittance import main as m
-        elif what == "render":
-            from .bench.render import main as m
-        elif what == "planeparallel":
-            from .bench.planeparallel import main as m
-        elif what == "dehaze":
-            from .bench.dehaze import main as m
-        elif what == "report":
-            from .bench.report import main as m
-        elif what == "radiosity":
-            from .bench.radiosity import main as m
-        elif what == "photon":
-            from .bench.photon import main as m
-        elif what == "dehaze_tiles":
-            from .bench.dehaze_tiles import main as m
-        else:
-            from .bench.nebula import main as m
+        m = importlib.import_module(f"pmastro.bench.{what}").main
     else:
         print(f"pmastro: unknown command {cmd!r}\n{USAGE}", file=sys.stderr)
         return 2

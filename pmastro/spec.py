@@ -363,7 +363,7 @@ def _integrator(ctx, spec):
     if method != "auto" and auto_keys:
         raise ctx.err(f"{where}.{auto_keys[0]}", "is only used with method = \"auto\"")
     if method == "auto":
-        from .auto import check_tolerance
+        from .auto import check_orders, check_tolerance
 
         other = [k for k in d if k not in ("method", "tolerance", "orders", "seed")]
         if other:
@@ -374,9 +374,10 @@ def _integrator(ctx, spec):
             tol = check_tolerance(tol)
         except ValueError as e:
             raise ctx.err(f"{where}.tolerance", str(e)) from None
-        orders = d.get("orders", "all")
-        if orders not in (1, "all") or isinstance(orders, bool):
-            raise ctx.err(f"{where}.orders", f"{orders!r}; allowed: 1 or \"all\"")
+        try:
+            orders = check_orders(d.get("orders", "all"))
+        except ValueError as e:
+            raise ctx.err(f"{where}.orders", str(e)) from None
         seed = _integer(ctx, f"{where}.seed", d.get("seed", 0), 0)
         return None, 1, seed, 1, method, tol, orders
     steps = _integer(ctx, f"{where}.steps", d.get("steps", 128))

@@ -423,7 +423,7 @@ def slab_pt(scene, dirs, spp, integ):
 
     def one(d, k):
         ks = jax.random.split(k, spp)
-        return jax.vmap(lambda kk: integ.radiance(scene, o - 0.0 * d, d, kk, None))(ks)[:, 0]
+        return jax.vmap(lambda kk: integ.radiance(scene, o, d, kk, None))(ks)[:, 0]
 
     f = jax.jit(jax.vmap(one))
     return np.asarray(f(jnp.asarray(dirs), jax.random.split(jax.random.key(5), len(dirs)))
@@ -614,7 +614,7 @@ def main(argv=None) -> int:
         "## All methods: error against time, and `method = \"auto\"`", "",
         f"Machine: {machine}",
         f"Command: `pmastro bench report{' --quick' if a.quick else ''}`"
-        " (from the repository root; about 30 minutes)", "",
+        " (from the repository root)", "",
         "Errors are relative L2 against the reference of each scene (below); where the "
         "reference is itself noisy its noise is also removed in quadrature (that column decides "
         "what meets a tolerance). Times are wall seconds of a compiled call (a first call "

@@ -34,6 +34,20 @@ class _P(NamedTuple):
     i: jnp.ndarray
 
 
+def spectral_event(w, sig_s, sig_n, mu_safe):
+    """Event choice at a tentative collision of spectral tracking (Kutz et al. 2017): the
+    probability of a real scattering ``p_s`` from the wavelength-averaged throughput-weighted
+    coefficients, and every wavelength's weight after a scattering (``w_s``) or a null event
+    (``w_n``) corrected by the ratio. Returns (p_s, w_s, w_n, total weight of both events)."""
+    c_s = jnp.mean(jnp.abs(w) * sig_s)
+    c_n = jnp.mean(jnp.abs(w) * sig_n)
+    tot = c_s + c_n
+    p_s = jnp.where(tot > 0, c_s / jnp.where(tot > 0, tot, 1.0), 0.0)
+    w_s = w * sig_s / (mu_safe * jnp.where(p_s > 0, p_s, 1.0))
+    w_n = w * sig_n / (mu_safe * jnp.where(p_s < 1, 1.0 - p_s, 1.0))
+    return p_s, w_s, w_n, tot
+
+
 class PathTracer(AbstractIntegrator):
     """Unbiased volumetric path tracer (for a finite ``max_bounces``: unbiased for paths of at
     most that many scattering vertices).
@@ -190,17 +204,12 @@ class PathTracer(AbstractIntegrator):
                          else jnp.zeros((n,), dtype))
                 mu_safe = jnp.where(has_mu, s.mu, 1.0)
                 sig_n = jnp.maximum(s.mu - sig_t, 0.0)
-                c_s = jnp.mean(jnp.abs(s.w) * sig_s)
-                c_n = jnp.mean(jnp.abs(s.w) * sig_n)
-                tot = c_s + c_n
-                p_s = jnp.where(tot > 0, c_s / jnp.where(tot > 0, tot, 1.0), 0.0)
+                p_s, w_s, w_n, tot = spectral_event(s.w, sig_s, sig_n, mu_safe)
                 scatter = u(s, 1) < p_s
                 L_em = s.L
                 if medium.emits:
                     L_em = L_em + jnp.where(s.depth >= self.min_order, s.w * scene.spectrum(
                         medium.emission(xc)) / mu_safe, 0.0)
-                w_s = s.w * sig_s / (mu_safe * jnp.where(p_s > 0, p_s, 1.0))
-                w_n = s.w * sig_n / (mu_safe * jnp.where(p_s < 1, 1.0 - p_s, 1.0))
                 dead = tot <= 0  # nothing can happen: absorbed for sure
                 # null event: keep flying
                 nulled = s._replace(t=t_c, w=w_n, L=L_em, alive=~dead)

@@ -74,6 +74,7 @@ from ..geometry import direction_from_cos, intersect_box
 from ..lights import DirectionalLight, PointLight
 from ._base import AbstractIntegrator
 from ._deterministic import SingleScattering
+from ._path import spectral_event
 
 _BIG = 1e30
 
@@ -187,13 +188,8 @@ def _walk(scene, x0, d0, seed, *, max_depth, store_from, rr_depth, max_events):
         sig_t = scene.spectrum(medium.sigma_t(xc))
         sig_s = scene.spectrum(medium.sigma_s(xc))
         sig_n = jnp.maximum(s.mu - sig_t, 0.0)
-        c_s = jnp.mean(jnp.abs(s.w) * sig_s)
-        c_n = jnp.mean(jnp.abs(s.w) * sig_n)
-        tot = c_s + c_n
-        p_s = jnp.where(tot > 0, c_s / jnp.where(tot > 0, tot, 1.0), 0.0)
+        p_s, w_s, w_n, tot = spectral_event(s.w, sig_s, sig_n, mu_safe)
         scatter = u(s, 1) < p_s
-        w_s = s.w * sig_s / (mu_safe * jnp.where(p_s > 0, p_s, 1.0))
-        w_n = s.w * sig_n / (mu_safe * jnp.where(p_s < 1, 1.0 - p_s, 1.0))
         dead = tot <= 0
         nulled = s._replace(t=t_c, w=w_n, alive=s.alive & ~dead)
         depth = s.depth + 1

@@ -328,7 +328,7 @@ def part_speed(out):
              f"{mp / t_inv:.1f}"],
             ["inversion + 1-sigma (noise + atmosphere covariance)", f"{t_unc:.3f}",
              f"{mp / t_unc:.1f}"],
-            ["estimation only (dark statistics, optimistix MAP, emcee 16 x 600)",
+            ["estimation only (dark statistics, optimistix MAP, grid posterior)",
              f"{t_est_only:.3f}", f"{mp / t_est_only:.2f}"],
             ["  of which dark statistics (3x3 box mean, percentiles; the O(pixels) part)",
              f"{t_dark:.3f}", f"{mp / t_dark:.2f}"],
@@ -381,7 +381,15 @@ def _procedural_scene(rng, n, bands):
     return np.clip(rho, 0.001, 0.9)
 
 
-def part_synthetic(out, trials, size, noise=0.002, seed=2026):
+def _binom_line(name, k, n, p0):
+    """'k/n = f (nominal p0, binomial sd s; z)' for a coverage count."""
+    f = k / n
+    sd = np.sqrt(p0 * (1 - p0) / n)
+    return [name, f"{k}/{n} = {100 * f:.1f} % (nominal {100 * p0:.0f} %, binomial sd "
+                  f"{100 * sd:.1f} points, z = {(f - p0) / sd:+.2f})"]
+
+
+def part_synthetic(out, trials, size, noise=0.002, seed=2026, json_path=None):
     bands = load_sensor("sentinel2_msi").select(["B02", "B03", "B04", "B08"])
     rng = np.random.default_rng(seed)
     res = []
@@ -419,21 +427,30 @@ def part_synthetic(out, trials, size, noise=0.002, seed=2026):
                f"noise {noise} (1-sigma TOA reflectance), AOD ~ U(0.05, 1), alpha ~ N(1.3, "
                f"0.5), sun zenith U(20, 60), view zenith U(0, 10), relative azimuth U(0, 180); "
                f"{dt:.0f} s in all\n")
-    rows = [["surface RMSE per band, mean over trials", " / ".join(f"{x:.4f}"
+    n = len(res)
+    cnt = lambda key: int(sum(bool(r[key]) for r in res))
+    rows = [["surface RMSE per band over all pixels of all trials",
+             " / ".join(f"{x:.4f}" for x in np.sqrt(np.mean(rm**2, 0)))],
+            ["surface RMSE per band, mean over trials", " / ".join(f"{x:.4f}"
                                                                    for x in rm.mean(0))],
             ["surface RMSE per band, worst trial", " / ".join(f"{x:.4f}" for x in rm.max(0))],
             ["trials with every band's RMSE <= 0.01", f"{np.mean(np.all(rm <= 0.01, 1)):.2f}"],
             ["AOD error: mean / RMS / max abs", f"{aerr.mean():+.4f} / "
              f"{np.sqrt(np.mean(aerr**2)):.4f} / {np.abs(aerr).max():.4f}"],
             ["AOD posterior sd, median", f"{np.median([r['aod_sd'] for r in res]):.4f}"],
-            ["AOD truth inside 68 % interval", f"{np.mean([r['in68'] for r in res]):.2f}"],
-            ["AOD truth inside 95 % interval", f"{np.mean([r['in95'] for r in res]):.2f}"],
-            ["alpha truth inside 68 % / 95 %", f"{np.mean([r['a_in68'] for r in res]):.2f} / "
-             f"{np.mean([r['a_in95'] for r in res]):.2f}"],
+            _binom_line("AOD truth inside its 68 % interval", cnt("in68"), n, 0.68),
+            _binom_line("AOD truth inside its 95 % interval", cnt("in95"), n, 0.95),
+            _binom_line("alpha truth inside its 68 % interval", cnt("a_in68"), n, 0.68),
+            _binom_line("alpha truth inside its 95 % interval", cnt("a_in95"), n, 0.95),
             ["pixels with abs(error) < 1 sigma / < 1.96 sigma (mean over trials)",
              f"{np.mean([r['pix68'] for r in res]):.3f} / "
              f"{np.mean([r['pix95'] for r in res]):.3f}"]]
     out.append(markdown_table(["quantity", "value"], rows))
+    if json_path:
+        with open(json_path, "w") as f:
+            json.dump([{k: (v.tolist() if isinstance(v, np.ndarray) else
+                            bool(v) if isinstance(v, (bool, np.bool_)) else float(v))
+                        for k, v in r.items()} for r in res], f, indent=1)
     return res
 
 
@@ -443,6 +460,7 @@ def main(argv: list[str]) -> int:
     p.add_argument("--trials", type=int, default=50)
     p.add_argument("--size", type=int, default=512)
     p.add_argument("--seed", type=int, default=2026, help="synthetic study seed")
+    p.add_argument("--json", help="synthetic study: write every trial's numbers here")
     p.add_argument("--eval", action="store_true", help="also the evaluation-only _b halves")
     p.add_argument("--png-dir", default=str(ROOT / "benchmarks"))
     p.add_argument("--write", help="append the Markdown to this file")
@@ -461,7 +479,7 @@ def main(argv: list[str]) -> int:
     if "speed" in parts:
         part_speed(out)
     if "synthetic" in parts:
-        part_synthetic(out, a.trials, a.size, seed=a.seed)
+        part_synthetic(out, a.trials, a.size, seed=a.seed, json_path=a.json)
     out.append(f"\nLoad average at the end: {os.getloadavg()}\n")
     text = "\n".join(out)
     print(text)

@@ -5,7 +5,7 @@ invert it per pixel to surface reflectance, with uncertainty.
 - :mod:`._model`: forward model ``rho_toa = rho_path + T rho_s / (1 - S rho_s)`` from the
   plane-parallel terms, a differentiable lookup table (:func:`build_lut`), per-pixel inversion.
 - :mod:`._estimate`: atmosphere (AOD550, Angstrom exponent) from the image's dark objects:
-  optimistix MAP fit and an emcee posterior.
+  optimistix MAP fit; the 2-D posterior by deterministic grid quadrature (or emcee).
 - :mod:`._peers`: dark-object subtraction and the dark channel prior.
 - :mod:`._io`: GeoTIFF / PNG / JPEG / EXR, Landsat MTL, angle JSON.
 """
@@ -15,6 +15,7 @@ from ._estimate import DarkStats as DarkStats
 from ._estimate import Prior as Prior
 from ._estimate import dark_statistics as dark_statistics
 from ._estimate import estimate_atmosphere as estimate_atmosphere
+from ._estimate import grid_posterior as grid_posterior
 from ._estimate import log_posterior as log_posterior
 from ._estimate import terms_covariance as terms_covariance
 from ._model import AEROSOL_TYPES as AEROSOL_TYPES

@@ -256,6 +256,14 @@ class TermsLUT(eqx.Module):
         first, step, n = self.tau_axis
         return (first + step * (n - 1)) ** 2
 
+    def canonical(self) -> TermsLUT:
+        """The same table with its single-node geometry axes stripped of their coordinate
+        (which :meth:`terms` never reads): exact-geometry tables of different scenes then
+        share one compiled program instead of recompiling per scene (the axes are static)."""
+        strip = lambda ax: (0.0, 1.0, 1) if ax[2] == 1 else ax
+        return dataclasses.replace(self, sz_axis=strip(self.sz_axis),
+                                   vz_axis=strip(self.vz_axis), raa_axis=strip(self.raa_axis))
+
     def covers(self, sz, vz, raa) -> str | None:
         """None if the geometry lies in the table, else a message naming the coordinate."""
         for name, x, (first, step, n) in (("sun_zenith", sz, self.sz_axis),

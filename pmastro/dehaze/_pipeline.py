@@ -11,7 +11,7 @@ __all__ = ["dehaze"]
 
 
 def dehaze(toa, bands, geometry, *, valid=None, noise_sd=0.002, aerosol="continental",
-           pressure_hpa=1013.25, n_steps=600, seed=0, use=None, progress=False,
+           pressure_hpa=1013.25, n_steps=600, method="grid", seed=0, use=None, progress=False,
            lut: TermsLUT | None = None, rows_per_tile=256, percentile=1.0,
            n_wavelengths=5, posterior: AtmospherePosterior | None = None
            ) -> tuple[np.ndarray, np.ndarray, AtmospherePosterior, TermsLUT | None]:
@@ -19,9 +19,10 @@ def dehaze(toa, bands, geometry, *, valid=None, noise_sd=0.002, aerosol="contine
     atmosphere posterior, lookup table). NaN pixels stay NaN. Needs jax_enable_x64 for the
     table (the inversion itself runs in float32).
 
-    ``posterior``: an atmosphere already estimated (e.g. scene-wide by the tiled path, for a
-    crop of the scene); only its ``terms`` and ``terms_cov`` are used, and no table is built
-    unless ``lut`` is given."""
+    ``method``: the atmosphere posterior, "grid" (deterministic quadrature) or "emcee"
+    (``n_steps``). ``posterior``: an atmosphere already estimated (e.g. scene-wide by the tiled
+    path, for a crop of the scene); only its ``terms`` and ``terms_cov`` are used, and no table
+    is built unless ``lut`` is given."""
     import jax.numpy as jnp
 
     toa = np.asarray(toa)
@@ -38,6 +39,7 @@ def dehaze(toa, bands, geometry, *, valid=None, noise_sd=0.002, aerosol="contine
                         n_wavelengths=n_wavelengths)
     if posterior is None:
         post = estimate_atmosphere(toa, lut, bands, geo, valid=ok, noise_sd=noise_sd,
+                                   method=method,
                                    n_steps=n_steps, n_burn=min(200, n_steps // 3), seed=seed,
                                    use=use, percentile=percentile)
     h = toa.shape[1]

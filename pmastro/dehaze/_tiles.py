@@ -316,7 +316,7 @@ def _invert_tile(scene, flags_reader, b, r0, r1, c0, c1, terms_b, cov_b, noise_s
 
 def dehaze_tiled(scene: TiledScene, bands, geometry, output, *, tile=DEFAULT_TILE,
                  noise_sd=0.002, aerosol="continental", pressure_hpa=1013.25, n_steps=600,
-                 seed=0, use=None, percentile=1.0, n_wavelengths=5, lut=None,
+                 method="grid", seed=0, use=None, percentile=1.0, n_wavelengths=5, lut=None,
                  summary=None, preview=None, say=None, num_workers=None):
     """Dehaze a :class:`._io.TiledScene` into GeoTIFF outputs, tile by tile.
 
@@ -390,6 +390,7 @@ def dehaze_tiled(scene: TiledScene, bands, geometry, output, *, tile=DEFAULT_TIL
                           noise_sd, percentile, num_workers)
         say("  dark objects: " + ", ".join(f"{v:.5f}" for v in dark.value))
         post = estimate_atmosphere(None, lut, bands, geo, noise_sd=noise_sd, n_steps=n_steps,
+                                   method=method,
                                    n_burn=min(200, n_steps // 3), seed=seed, use=use,
                                    percentile=percentile, dark=dark)
         counts = {"n_nodata_pixels": acc["nodata"], "n_saturated_pixels": acc["saturated"]}

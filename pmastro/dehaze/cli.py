@@ -39,7 +39,10 @@ def _parser():
                    help="sensor noise, 1-sigma in TOA reflectance (default 0.002)")
     p.add_argument("--band-integration", type=int, default=5, metavar="N",
                    help="wavelengths per band for the solar-weighted band terms (1: centre)")
-    p.add_argument("--steps", type=int, default=600, help="emcee steps (16 walkers)")
+    p.add_argument("--posterior", choices=("grid", "emcee"), default="grid",
+                   help="atmosphere posterior: deterministic 2-D quadrature (default) or emcee")
+    p.add_argument("--steps", type=int, default=600,
+                   help="emcee steps (16 walkers; with --posterior emcee)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--preview", help="before/after PNG")
     p.add_argument("--tile", metavar="N",
@@ -179,8 +182,9 @@ def _run_checked(args, scene, tile, say, t0) -> dict:
                                      f"solar-weighted mean over {lut.n_wavelengths} "
                                      f"wavelengths of the box response"),
                       "estimation": "dark objects (1st percentile of 3x3-mean TOA) with priors "
-                                    "on their surface reflectance; optimistix MAP, emcee "
-                                    "posterior",
+                                    "on their surface reflectance; optimistix MAP, "
+                                    + ("grid-quadrature" if args.posterior == "grid"
+                                       else "emcee") + " posterior",
                       "bands_in_estimation": [b.name for b, u in zip(bands, use, strict=True)
                                               if u],
                       "noise_sd": args.noise},
@@ -199,6 +203,7 @@ def _run_checked(args, scene, tile, say, t0) -> dict:
         post, lut, paths, counts = dehaze_tiled(
             scene, bands, geo, args.output, tile=tile, noise_sd=args.noise,
             aerosol=args.aerosol, pressure_hpa=args.pressure, n_steps=args.steps,
+            method=args.posterior,
             seed=args.seed, use=use, n_wavelengths=args.band_integration, summary=summary,
             preview=None if idx is None else (args.preview, idx), say=say)
         doc = summary(post, lut, counts)
@@ -206,6 +211,7 @@ def _run_checked(args, scene, tile, say, t0) -> dict:
         sr, sd, post, lut = dehaze(scene.toa, bands, geo, valid=valid & ~scene.saturated,
                                    noise_sd=args.noise, aerosol=args.aerosol,
                                    pressure_hpa=args.pressure, n_steps=args.steps,
+                                   method=args.posterior,
                                    seed=args.seed, use=use, progress=not args.quiet,
                                    n_wavelengths=args.band_integration)
         nod = ~valid

@@ -13,6 +13,7 @@ from ._fit import make_residuals as make_residuals
 from ._fit import regulariser as regulariser
 from ._models import DENSITIES as DENSITIES
 from ._models import AxisymmetricDensity as AxisymmetricDensity
+from ._models import BipolarBarrelDensity as BipolarBarrelDensity
 from ._models import BipolarDensity as BipolarDensity
 from ._models import EllipsoidalShellDensity as EllipsoidalShellDensity
 from ._models import EmissionImage as EmissionImage

@@ -102,6 +102,37 @@ class BipolarDensity(AbstractDensity):
         return jnp.exp(p["log_peak"] - 0.5 * ((r - big_r) / p["width"]) ** 2)
 
 
+def _safe_pow(u, q):
+    """``u ** q`` for u >= 0 with a finite gradient at u = 0."""
+    pos = u > 0
+    return jnp.where(pos, jnp.where(pos, u, 1.0) ** q, 0.0)
+
+
+class BipolarBarrelDensity(AbstractDensity):
+    """Bipolar lobes around a barrel-shaped inner shell on one axis (e.g. Ou 5's bright body
+    inside faint lobes): the sum of :class:`BipolarDensity` (parameters as there) and a
+    super-spheroidal shell ``rho = ((r_perp / body_a)^q + (|z| / body_c)^q)^(1/q)``,
+    ``n = exp(body_log_peak) exp(-(rho - 1)^2 / (2 body_width^2))`` with q = ``body_power``
+    (2: a spheroid; larger: flatter ends and sides, a barrel), both oriented by the ZYZ angles
+    (alpha, beta, 0) about the centre (x0, y0, 0)."""
+
+    @property
+    def names(self):
+        return BipolarDensity().names + ("body_a", "body_c", "body_power", "body_width",
+                                         "body_log_peak")
+
+    def __call__(self, p, x):
+        c = jnp.stack([p["x0"], p["y0"], jnp.zeros_like(p["x0"])])
+        rot = rotation_zyz(jnp.stack([p["alpha"], p["beta"], jnp.zeros_like(p["alpha"])]))
+        xb = rot.T @ (x - c)
+        r_perp = _safe_norm(xb[:2])
+        q = p["body_power"]
+        rho = _safe_pow(_safe_pow(r_perp / p["body_a"], q)
+                        + _safe_pow(jnp.abs(xb[2]) / p["body_c"], q), 1.0 / q)
+        body = jnp.exp(p["body_log_peak"] - 0.5 * ((rho - 1.0) / p["body_width"]) ** 2)
+        return BipolarDensity()(p, x) + body
+
+
 class GaussianMixtureDensity(AbstractDensity):
     """A point set of ``k`` Gaussian clumps: parameters ``centers (k, 3)``, ``log_sigma (k,)``,
     ``log_amp (k,)``; ``n = sum_i exp(log_amp_i) exp(-|x - c_i|^2 / (2 sigma_i^2))``."""
@@ -164,6 +195,7 @@ DENSITIES = {
     "spherical_shell": SphericalShellDensity,
     "ellipsoidal_shell": EllipsoidalShellDensity,
     "bipolar": BipolarDensity,
+    "bipolar_barrel": BipolarBarrelDensity,
     "gaussian_mixture": GaussianMixtureDensity,
     "axisymmetric": AxisymmetricDensity,
 }

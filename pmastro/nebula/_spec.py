@@ -19,8 +19,8 @@ from . import _models as M
 from ._fit import Noise
 from ._params import Parameter, ParamSpace, Prior
 
-MODEL_TYPES = ("spherical_shell", "ellipsoidal_shell", "bipolar", "gaussian_mixture",
-               "axisymmetric", "voxel")
+MODEL_TYPES = ("spherical_shell", "ellipsoidal_shell", "bipolar", "bipolar_barrel",
+               "gaussian_mixture", "axisymmetric", "voxel")
 
 
 @dataclass

@@ -66,6 +66,39 @@ def test_ellipsoid_and_bipolar_densities_equal_media():
         np.testing.assert_allclose(ours, ref, rtol=1e-12 if X64 else 1e-5, atol=1e-14)
 
 
+def test_bipolar_barrel_is_lobes_plus_spheroid():
+    """body_power = 2 makes the barrel a spheroidal shell: the density must equal the
+    bipolar density plus EllipsoidalShellDensity with a = b = body_a, c = body_c, gamma = 0 on
+    the same axis; a boxier power keeps the shell's points on the axes (rho = 1 there)."""
+    pts = jnp.asarray(np.random.default_rng(1).uniform(-0.9, 0.9, (64, 3)))
+    common = dict(x0=0.05, y0=-0.1, alpha=0.4, beta=1.1)
+    lobes = dict(waist_radius=0.2, lobe_radius=0.8, width=0.1, sharpness=3.0, log_peak=-1.0)
+    body = dict(body_a=0.35, body_c=0.5, body_power=2.0, body_width=0.15,
+                body_log_peak=np.log(1.5))
+    pbb = _p(**common, **lobes, **body)
+    ours = jax.vmap(lambda x: nebula.BipolarBarrelDensity()(pbb, x))(pts)
+    pb = _p(**common, **lobes)
+    pe = _p(x0=0.05, y0=-0.1, a=0.35, b=0.35, c=0.5, alpha=0.4, beta=1.1, gamma=0.0,
+            width=0.15, log_peak=np.log(1.5))
+    ref = jax.vmap(lambda x: nebula.BipolarDensity()(pb, x)
+                   + nebula.EllipsoidalShellDensity()(pe, x))(pts)
+    np.testing.assert_allclose(ours, ref, rtol=1e-12 if X64 else 1e-5, atol=1e-14)
+    # boxy barrel, axis along z (beta = 0): on the axes the body density is its peak
+    pbox = _p(x0=0.0, y0=0.0, alpha=0.0, beta=0.0, **{**lobes, "log_peak": -50.0},
+              **{**body, "body_power": 6.0})
+    on = jnp.asarray([[0.35, 0.0, 0.0], [0.0, 0.35, 0.0], [0.0, 0.0, 0.5]])
+    v = jax.vmap(lambda x: nebula.BipolarBarrelDensity()(pbox, x))(on)
+    np.testing.assert_allclose(v, 1.5, rtol=1e-10 if X64 else 1e-5)
+    corner = jnp.asarray([0.35 / np.sqrt(2), 0.35 / np.sqrt(2), 0.5])  # q = 6: rho < 2^(1/2)
+    rho = (1.0 + 1.0) ** (1 / 6)
+    np.testing.assert_allclose(nebula.BipolarBarrelDensity()(pbox, corner),
+                               1.5 * np.exp(-0.5 * ((rho - 1) / 0.15) ** 2),
+                               rtol=1e-9 if X64 else 1e-5)
+    g = jax.grad(lambda q: nebula.BipolarBarrelDensity()({**pbox, "body_power": q},
+                                                         corner))(jnp.asarray(6.0))
+    assert np.isfinite(g)
+
+
 def test_gaussian_blob_projection_closed_form():
     # optically thin, emission ~ n: image of exp(-r^2/2s^2) is sqrt(2 pi) s exp(-b^2/2s^2)
     s = 0.25

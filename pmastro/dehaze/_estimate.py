@@ -16,11 +16,11 @@ AOD550 ~ Uniform(aod_min, aod_max) and alpha ~ N(alpha_mean, alpha_sd^2) truncat
 The posterior has two dimensions, so by default (``method="grid"``) it is integrated
 deterministically: the log posterior on a coarse grid over the whole prior box, then on a fine
 grid (161 x 161 nodes) over the box where the coarse values lie within 30 of the maximum
-(about +-7.7 sd for a Gaussian, so an sd spans ~10 cells), repeated while that box shrinks. Means, sds, central
-intervals (from the marginal CDFs, piecewise-constant cells) and the covariance of the
-atmospheric terms are weighted sums over the nodes: no Monte Carlo noise and no chain to
-converge. ``method="emcee"`` samples it with emcee instead (``vectorize=True``, jitted vmapped
-log-probability; 16 walkers, ``n_steps``), as a cross-check.
+(about +-7.7 sd for a Gaussian, so an sd spans ~10 cells), repeated while that box shrinks.
+Means, sds, central intervals (from the marginal CDFs by cumulative trapezoid sums) and the
+covariance of the atmospheric terms are weighted sums over the nodes: no Monte Carlo noise and
+no chain to converge. ``method="emcee"`` samples it with emcee instead (``vectorize=True``,
+jitted vmapped log-probability; 16 walkers, ``n_steps``), as a cross-check.
 """
 
 from __future__ import annotations

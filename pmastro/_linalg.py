@@ -7,9 +7,10 @@ thunks at once as the pool has threads (2 on a 2-core machine), every pool threa
 that no free thread is left to run: the program deadlocks inside ``block_until_ready`` (seen
 here with gdb: two threads in ``lapack_dtrsm_ffi -> ParallelBatchMap -> BlockingCounter::Wait``;
 ``--xla_cpu_multi_thread_eigen=false`` does not help). Within one program the plane-parallel
-solver therefore uses only the two helpers below, written in plain ``jax.numpy`` (no custom
-calls), plus ``jnp.linalg.eigh`` calls that depend on one another and so never run
-concurrently. Several devices sharing one host pool (forced CPU host devices) still ran four
+solver therefore uses only the helpers below, written in plain ``jax.numpy`` (no custom
+calls: ``inv`` and ``cholesky_inv``; ``solve`` and ``sqrt_spd`` are kept for other callers),
+plus one batched ``jnp.linalg.eigh`` call (a single custom call, so none runs concurrently
+with another). Several devices sharing one host pool (forced CPU host devices) still ran four
 ``dsyevd`` at once and hung the same way, so pyproject.toml also pins jax below 0.10 (the path
 exists from 0.10.0 and is compiled out of open-source builds from 0.11.1).
 """
@@ -58,3 +59,57 @@ def sqrt_spd(p):
     d = jnp.maximum(d, jnp.finfo(p.dtype).tiny)
     r = jnp.sqrt(d)
     return (q * r[None, :]) @ q.T, (q / r[None, :]) @ q.T
+
+
+def _gj_inverse(a):
+    """``a^-1`` by Gauss-Jordan elimination with partial pivoting on ``[a | I]``, unrolled (n is
+    static and small) and without dynamic indexing: the pivot row is selected and exchanged by
+    one-hot masks (dense, fusible ops; XLA:CPU's gathers/scatters and loop iterations cost more
+    than the arithmetic at these sizes). The eliminated leading column is dropped after each
+    step, so the working matrix shrinks from (n, 2n) to (n, n)."""
+    n = a.shape[-1]
+    dt = a.dtype
+    rows = jnp.arange(n)
+    eye = jnp.eye(n, dtype=dt)
+    m = jnp.concatenate([a, eye], axis=-1)
+    for j in range(n):
+        col = m[:, 0]
+        ep = (rows == jnp.argmax(jnp.where(rows >= j, jnp.abs(col), -1.0))).astype(dt)
+        row_p = jnp.sum(ep[:, None] * m, axis=0)
+        ej = eye[j]
+        m = m + (ej - ep)[:, None] * (row_p - m[j])[None, :]  # exchange rows j and p
+        piv = row_p[1:] / row_p[0]
+        m = m[:, 1:] - (m[:, 0] - ej)[:, None] * piv[None, :]
+    return m
+
+
+@jax.custom_jvp
+def inv(a):
+    """``a^-1`` of one square matrix (plain JAX Gauss-Jordan, partial pivoting; vmappable).
+    Derivative ``d(a^-1) = -a^-1 da a^-1``: matrix products only, in both modes."""
+    return _gj_inverse(a)
+
+
+@inv.defjvp
+def _inv_jvp(primals, tangents):
+    (a,), (da,) = primals, tangents
+    ai = inv(a)
+    return ai, -(ai @ da) @ ai
+
+
+def cholesky_inv(p):
+    """Cholesky factor ``L`` (``p = L L^T``, L lower triangular) and ``L^-1`` of a symmetric
+    positive definite ``p`` (n, n), in plain JAX: elimination without pivoting on ``[p | I]``
+    (the row operations are ``L^-1``, so the result is ``[L^T | L^-1]``), unrolled over the
+    static n; differentiable by ordinary autodiff (no custom call in either direction)."""
+    n = p.shape[-1]
+    dt = p.dtype
+    eye = jnp.eye(n, dtype=dt)
+    rows = jnp.arange(n)
+    m = jnp.concatenate([p, eye], axis=-1)
+    for j in range(n):
+        d = jnp.sqrt(m[j, j])
+        row = m[j] / d
+        below = jnp.where(rows > j, m[:, j], 0.0) / d
+        m = m - below[:, None] * row[None, :] + eye[j][:, None] * (row - m[j])[None, :]
+    return jnp.triu(m[:, :n]).T, jnp.tril(m[:, n:])

@@ -8,7 +8,13 @@ Prints (and with ``--write FILE`` appends as Markdown):
    pydisort's medians from ``timing.json`` (measured on a shared 2-core x86_64 machine like this
    one; pydisort itself is not installed here);
 3. the cost of a gradient (reverse mode, w.r.t. tau, ssa, albedo of every layer/column) relative
-   to the forward solve.
+   to the forward solve;
+4. "shared geometry": the same 64 combinations as 8 wavelengths x 8 solar cosines, solved as a
+   vmap over wavelengths of a vmap over mu0 in which the wavelength's layers are shared
+   (``in_axes=None``): everything that does not depend on mu0 (eigenproblems, elimination of
+   the block-tridiagonal matrix, diffuse sources) is computed once per wavelength. Its outputs
+   are checked against the same 64 combinations solved as independent columns (1e-10), and the
+   gradient of the summed outputs w.r.t. every wavelength's layers and albedo is timed against it.
 
 Every solve returns the 6 x 3 view grid at TOA (up) and BOA (down), fluxes and the
 atmospheric-correction terms; pydisort's "12 dirs" timings are 12 cosines x 3 azimuths x 2 levels.
@@ -163,6 +169,85 @@ def speed_table(nstrs_1, nstrs_40, reps):
     return rows
 
 
+SHARED_MU0 = (0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9)
+SHARED_WL = 8
+
+
+def _max_rel(a, b):
+    """Largest |a - b| over the pytree, relative to each leaf's largest |b|."""
+    out = 0.0
+    for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True):
+        x, y = np.asarray(x, float), np.asarray(y, float)
+        out = max(out, float(np.max(np.abs(x - y)) / max(float(np.max(np.abs(y))), 1e-300)))
+    return out
+
+
+def shared_table(nstrs_1, nstrs_40, reps):
+    """64 combinations = 8 wavelengths x 8 mu0, mu0 batch sharing each wavelength's layers."""
+    pyd = {}
+    if SHARED_TIMING.exists():
+        with open(SHARED_TIMING, encoding="utf-8") as fh:
+            summ = json.load(fh)["summary_median_s"]
+        pyd["1"] = summ["a_rayleigh_1layer_tau0.25 | intensities_12mu_x_3dphi_2levels | accur=0"]
+        pyd["40"] = summ["d_earthlike_40layers_550nm | intensities_12mu_x_3dphi_2levels | accur=0"]
+    mu0s = jnp.asarray(SHARED_MU0)
+    alb = jnp.linspace(0.1, 0.4, SHARED_WL)  # one albedo per wavelength
+    wl = jnp.linspace(400.0, 700.0, SHARED_WL)
+    rows = []
+    for nl, nstrs in (("1", nstrs_1), ("40", nstrs_40)):
+        if not nstrs:
+            continue
+        if nl == "1":
+            xs = jnp.linspace(0.05, 1.0, SHARED_WL)  # Rayleigh tau per "wavelength"
+        else:
+            built = [Atmosphere().layers(float(w)) for w in np.asarray(wl)]
+            xs = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *built)
+        # the same 64 combinations as independent columns (wavelength-major)
+        cols = jax.tree_util.tree_map(lambda x: jnp.repeat(x, len(SHARED_MU0), axis=0), xs)
+        mu0_cols = jnp.tile(mu0s, SHARED_WL)
+        alb_cols = jnp.repeat(alb, len(SHARED_MU0))
+        for n in nstrs:
+            f = (_one_layer if nl == "1" else _forty_layers)(n)
+            per_mu0 = jax.vmap(f, in_axes=(None, 0, None))  # layers shared over mu0
+            shared_v = jax.jit(jax.vmap(per_mu0, in_axes=(0, None, 0)))
+            shared_m = jax.jit(lambda x, m, a, g=per_mu0: jax.lax.map(
+                lambda t: g(t[0], m, t[1]), (x, a)))
+            tv = _median_time(shared_v, (xs, mu0s, alb), max(3, reps // 3))
+            tm = _median_time(shared_m, (xs, mu0s, alb), max(3, reps // 3))
+            tb = min(tv, tm)
+            # accuracy: the same solver; the shared batch must reproduce independent columns
+            ref = jax.jit(jax.vmap(f))(cols, mu0_cols, alb_cols)
+            got = jax.tree_util.tree_map(lambda x: x.reshape((-1,) + x.shape[2:]),
+                                         shared_v(xs, mu0s, alb))
+            got_m = jax.tree_util.tree_map(lambda x: x.reshape((-1,) + x.shape[2:]),
+                                           shared_m(xs, mu0s, alb))
+            err = max(_max_rel(got, ref), _max_rel(got_m, ref))
+            if not err <= 1e-10:
+                raise AssertionError(f"shared-geometry outputs differ from per-column outputs by "
+                                     f"{err:.1e} (nstr {n}, {nl} layers); allowed: 1e-10")
+
+            # gradient of the outputs summed over the wavelength's 8 mu0, w.r.t. its layers
+            # (every leaf: tau, ssa, phase parameters) and albedo
+            def loss(x, a, f=f):
+                return jnp.sum(jax.vmap(lambda m: _scalar(f(x, m, a)))(mu0s))
+
+            gfun = jax.grad(loss, argnums=(0, 1))
+            grad_v = jax.jit(jax.vmap(gfun))
+            grad_m = jax.jit(lambda x, a, g=gfun: jax.lax.map(lambda t: g(*t), (x, a)))
+            tgv = _median_time(grad_v, (xs, alb), max(3, reps // 3))
+            tgm = _median_time(grad_m, (xs, alb), max(3, reps // 3))
+            tg = min(tgv, tgm)
+            p = pyd.get(nl, {}).get(str(n))
+            rows.append((nl, n, tb / 64, tv / 64, tm / 64, tg / tb, p, err))
+            ps = f"{p:.1e}" if p else "n/a"
+            sp = f"{p / (tb / 64):.1f}x" if p else "n/a"
+            print(f"{nl:>2} layers nstr {n:3d} shared geometry: {tb / 64:.2e} s/solve "
+                  f"(vmap {tv / 64:.2e}, lax.map over wavelengths {tm / 64:.2e}), grad/forward "
+                  f"{tg / tb:.2f} (vmap {tgv / tb:.2f}, lax.map {tgm / tb:.2f}); vs columns "
+                  f"{err:.1e}; pydisort {ps} s -> speed-up {sp}", flush=True)
+    return rows
+
+
 def machine():
     try:
         cpu = subprocess.run(["lscpu"], capture_output=True, text=True).stdout
@@ -184,6 +269,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--nstr-1", default="8,16,32,64")
     ap.add_argument("--nstr-40", default="8,16,32")
     ap.add_argument("--reps", type=int, default=9)
+    ap.add_argument("--shared-nstr-1", default="16,32",
+                    help="shared-geometry rows (8 wavelengths x 8 mu0), 1 layer; '' for none")
+    ap.add_argument("--shared-nstr-40", default="8,16,32",
+                    help="shared-geometry rows, 40 layers; '' for none")
     ap.add_argument("--write", help="append the tables as Markdown to this file")
     args = ap.parse_args(argv)
     ints = lambda s: [int(x) for x in s.split(",") if x]
@@ -191,6 +280,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"# pmastro.planeparallel benchmark, {stamp}\n# {machine()}", flush=True)
     err, ncase = error_table(ints(args.nstr_error), args.all_cases)
     spd = speed_table(ints(args.nstr_1), ints(args.nstr_40), args.reps)
+    shr = shared_table(ints(args.shared_nstr_1), ints(args.shared_nstr_40), args.reps)
     if args.write:
         lines = [f"\n## Run of {stamp}\n", f"Machine: {machine()}.\n",
                  f"### Error against DISORT ({ncase} cases; max relative error over the 6x3 view "
@@ -210,6 +300,18 @@ def main(argv: list[str] | None = None) -> int:
                          f"{p:.1e} | {p / tb:.1f}x |" if p else
                          f"| {nl} | {n} | {t1:.2e} | {tb:.2e} | {tv:.1e} / {tm:.1e} | {gr:.2f} "
                          "| n/a | n/a |")
+        if shr:
+            lines += ["", "### Speed with geometry sharing (64 = 8 wavelengths x 8 mu0; vmap over "
+                      "wavelengths of a vmap over mu0 sharing the wavelength's layers)\n",
+                      "| layers | nstr | per solve [s] (best) | vmap / lax.map over wavelengths "
+                      "[s] | gradient / forward | pydisort [s] | speed-up vs pydisort | "
+                      "max rel. diff vs independent columns |",
+                      "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+            for nl, n, tb, tv, tm, gr, p, err in shr:
+                sp = f"{p / tb:.1f}x" if p else "n/a"
+                ps = f"{p:.1e}" if p else "n/a"
+                lines.append(f"| {nl} | {n} | {tb:.2e} | {tv:.1e} / {tm:.1e} | {gr:.2f} | {ps} "
+                             f"| {sp} | {err:.1e} |")
         with open(args.write, "a", encoding="utf-8") as fh:
             fh.write("\n".join(lines) + "\n")
     return 0

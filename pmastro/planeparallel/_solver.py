@@ -8,16 +8,25 @@ Method (Stamnes & Swanson 1981; Stamnes & Conklin 1984; Stamnes et al. 1988, "DI
   ``w' = w (1 - f) / (1 - w f)``, ``chi'_l = (chi_l - f) / (1 - f)`` for l < nstr.
 - Per layer and mode, the homogeneous solution from the reduced eigenproblem of size nstr/2,
   ``(alpha + beta)(alpha - beta) S = k^2 S``. It is symmetrised: with ``T = W M^-1``,
-  ``P = T^1/2 E+ T^1/2 = S S`` (S = P^1/2 from ``eigh``) and ``R = T^1/2 E- T^1/2`` the matrix
-  ``S R S`` is symmetric positive definite and has the eigenvalues k^2, so ``jnp.linalg.eigh``
-  gives them with a gradient. (Not Cholesky and triangular solves: see ``pmastro._linalg`` for
-  the jaxlib 0.10 deadlock of concurrent batched LAPACK calls that this avoids.)
-  The odd part ``(alpha - beta) S / k`` is taken as ``k (alpha + beta)^-1 S``, which
-  has no cancellation as k -> 0 (conservative scattering).
+  ``P = T^1/2 E+ T^1/2 = L L^T`` (Cholesky, plain JAX: ``pmastro._linalg.cholesky_inv``) and
+  ``R = T^1/2 E- T^1/2`` the matrix ``L^T R L`` is symmetric positive definite and has the
+  eigenvalues k^2, so one ``jnp.linalg.eigh`` gives them with a gradient (the only LAPACK call:
+  see ``pmastro._linalg`` for the jaxlib 0.10 deadlock of concurrent batched LAPACK calls). The
+  odd part ``(alpha - beta) S / k`` is taken as ``k (alpha + beta)^-1 S``, which has no
+  cancellation as k -> 0 (conservative scattering).
 - Scaled solutions (exponentials that only decay inside their layer), so thick layers neither
   overflow nor lose precision; boundary and continuity conditions form a block-tridiagonal system
-  (blocks of size nstr), solved by block elimination in a ``lax.scan`` (LU with partial pivoting
-  in plain JAX, ``pmastro._linalg.solve``).
+  (blocks of size nstr) in the unknowns ``sigma, delta = (C+ +- C-) / 2`` per layer (the two
+  scaled solutions coincide as k -> 0 in thin layers, which makes C+- ill conditioned; see
+  ``_solve_mode``). It is solved by block elimination in a ``lax.scan`` split into a sweep over
+  the matrix only (:func:`_block_tridiag_factor`: Schur complements, explicit block inverses by
+  Gauss-Jordan with partial pivoting, ``pmastro._linalg.inv``) and sweeps of matrix products per
+  right-hand side (:func:`_block_tridiag_apply`).
+- Nothing but the beam's right-hand side and particular solution depends on mu0, and the
+  particular solution is written as mu0-independent matrices applied to ``Lambda^m(mu0)``
+  (:func:`_mode_beam_ops`). Under ``jax.vmap(solve, in_axes=(None, 0, ...))`` over solar
+  cosines with shared layers, the eigenproblems, the factorisation and the diffuse (fisot,
+  fluor) solutions are therefore computed once, unbatched; only matrix products are batched.
 - Particular solution for the beam in the eigenbasis, ``1 / (mu0^2 k^2 - 1)``. Where mu0 comes
   within a relative 1e-5 of 1/k (the beam-eigenvalue coincidence) mu0 is moved by 2e-5 in that
   layer and mode only, as DISORT moves it by hand (its fatal error); the error this makes is
@@ -39,8 +48,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._linalg import solve, sqrt_spd
-from ._math import assoc_legendre, double_gauss, exp_diff_ratio, legendre, phi1, xi_ims
+from .._linalg import cholesky_inv, inv
+from ._math import assoc_legendre, double_gauss, legendre, xi_ims
 
 SSA_GUARD = 1e-8  # w' -> w' (1 - SSA_GUARD)
 MU0_COINCIDENCE = 1e-5  # |mu0 k - 1| below this: move mu0 ...
@@ -49,89 +58,224 @@ IMS_TINY = 1e-4  # DISORT's thresholds for applying the IMS correction
 IMS_AUREOLE_DEG = 10.0
 
 
-def _mode_layer_eigen(omega, gprime, ylm_q, parity, mu_q, w_q):
-    """Homogeneous solutions of one layer and one azimuthal mode.
+PHI1_SERIES = 1e-4  # as pmastro.planeparallel._math.phi1
 
-    Returns ``a, b`` (N, N): the upward / downward components of the solution decaying downward
-    (``e^{-k (tau - tau_top)}``); the one decaying upward has them swapped. ``k`` (N,).
+
+@jax.custom_jvp
+def phi1(x):
+    """``(1 - exp(-x)) / x`` for x >= 0 (= ``_math.phi1``), with a derivative that reuses the
+    primal's ``expm1``: ``phi1' = (e^{-x} - phi1) / x`` (series ``-1/2 + x/3`` near 0)."""
+    small = x < PHI1_SERIES
+    xs = jnp.where(small, 1.0, x)
+    return jnp.where(small, 1.0 - 0.5 * x + x * x / 6.0, -jnp.expm1(-xs) / xs)
+
+
+@phi1.defjvp
+def _phi1_jvp(primals, tangents):
+    (x,), (dx,) = primals, tangents
+    small = x < PHI1_SERIES
+    xs = jnp.where(small, 1.0, x)
+    em1 = jnp.expm1(-xs)
+    val = jnp.where(small, 1.0 - 0.5 * x + x * x / 6.0, -em1 / xs)
+    der = jnp.where(small, -0.5 + x / 3.0 - x * x / 8.0, (1.0 + em1 - val) / xs)
+    return val, der * dx
+
+
+def exp_diff_ratio(a, b):
+    """``(exp(-a) - exp(-b)) / (b - a)`` for a, b >= 0 (= ``_math.exp_diff_ratio``)."""
+    lo = jnp.minimum(a, b)
+    return jnp.exp(-lo) * phi1(jnp.abs(b - a))
+
+
+def _mode_eigen(omega, gprime, ylm_q, parity, mu_q, w_q):
+    """Homogeneous solutions of one azimuthal mode in every layer (omega (L,), gprime (L, n_l)).
+
+    Returns ``a, b`` (L, N, N): the upward / downward components of the solution decaying
+    downward (``e^{-k (tau - tau_top)}``); the one decaying upward has them swapped. ``k``
+    (L, N). ``aux``: what the particular solution needs.
+    The phase matrices ``D(+-mu_i, +-mu_j) = sum_l c_l Lambda_l(mu_i) (par_l) Lambda_l(mu_j)``
+    of all layers come from one product with the per-mode table ``Lambda_l(mu_i) Lambda_l(mu_j)``.
     """
-    n_l = gprime.shape[0]
-    c = (2.0 * jnp.arange(n_l) + 1.0) * gprime  # (n_l,)
-    d_pp = (ylm_q * c[None, :]) @ ylm_q.T
-    d_pm = (ylm_q * (c * parity)[None, :]) @ ylm_q.T
-    winv = jnp.diag(1.0 / w_q)
-    e_plus = winv - 0.5 * omega * (d_pp - d_pm)
-    e_minus = winv - 0.5 * omega * (d_pp + d_pm)
+    n_l = gprime.shape[1]
+    n = mu_q.shape[0]
+    c = (2.0 * jnp.arange(n_l) + 1.0)[None, :] * gprime  # (L, n_l)
     t = jnp.sqrt(w_q / mu_q)
-    p = t[:, None] * e_plus * t[None, :]
-    r = t[:, None] * e_minus * t[None, :]
-    # P = S S with S symmetric (S = P^1/2); C = S R S has the eigenvalues k^2 of P R
-    lc, lc_inv = sqrt_spd(0.5 * (p + p.T))
-    cmat = lc @ r @ lc
-    ev, yv = jnp.linalg.eigh(0.5 * (cmat + cmat.T))
+    yt = ylm_q * t[:, None]  # (N, n_l)
+    qt = (yt.T[:, :, None] * yt.T[:, None, :]).reshape(n_l, -1)  # (n_l, N N)
+    half_w = 0.5 * omega[:, None]
+    # T^1/2 E+- T^1/2 with E+ = W^-1 - w/2 (D++ - D+-), E- = W^-1 - w/2 (D++ + D+-)
+    m_inv = jnp.diag(1.0 / mu_q)[None]
+    p = m_inv - ((half_w * c * (1.0 - parity)[None, :]) @ qt).reshape(-1, n, n)
+    r = m_inv - ((half_w * c * (1.0 + parity)[None, :]) @ qt).reshape(-1, n, n)
+    # P = L L^T (Cholesky, plain JAX); C = L^T R L has the eigenvalues k^2 of P R, with
+    # eigenvectors L y of P R and P^-1 L y = L^-T y
+    lc, lc_inv = jax.vmap(cholesky_inv)(0.5 * (p + jnp.swapaxes(p, 1, 2)))
+    cmat = jnp.swapaxes(lc, 1, 2) @ r @ lc
+    ev, yv = jnp.linalg.eigh(0.5 * (cmat + jnp.swapaxes(cmat, 1, 2)))
     k = jnp.sqrt(jnp.maximum(ev, 1e-300))
     u = 1.0 / jnp.sqrt(w_q * mu_q)
-    s = u[:, None] * (lc @ yv)
-    q = u[:, None] * (lc_inv @ yv)
-    a = 0.5 * (s - k[None, :] * q)
-    b = 0.5 * (s + k[None, :] * q)
-    return a, b, k, (s, lc_inv, yv, e_plus, e_minus)
+    sq = jnp.concatenate([lc, jnp.swapaxes(lc_inv, 1, 2)], axis=1) @ yv  # (L, 2N, N)
+    s = u[None, :, None] * sq[:, :n]
+    q = u[None, :, None] * sq[:, n:]
+    a = 0.5 * (s - k[:, None, :] * q)
+    b = 0.5 * (s + k[:, None, :] * q)
+    # E- W = T^-1/2 R T^1/2 (for the particular solution)
+    em = r * (1.0 / t)[None, :, None] * (w_q / t)[None, None, :]
+    return a, b, k, (s, lc_inv, yv, em, k[:, None, :] * q)
 
 
-def _mode_layer_particular(omega, gprime, ylm_q, ylm_0, parity, mu_q, w_q, mu0, k, aux, m0):
-    """Beam particular solution ``Z e^{-(tau - tau_top)/mu0e}`` of one layer and mode, unit
-    beam intensity at the layer top. Returns ``z_plus, z_minus`` (N,), ``mu0e`` and the source
-    coefficients ``x0 = c_l * Lambda_l^m(mu0) * w / (4 pi) * (2 - delta_m0)`` used for user angles.
+def _mode_beam_ops(omega, gprime, ylm_q, ylm_u, parity, mu_q, w_q, m0, aux):
+    """The beam particular solution of one mode in every layer as matrices that do not depend on
+    mu0 (so a batch of solar cosines reuses them and applies them as matrix products).
+
+    The particular solution ``Z e^{-(tau - tau_top)/mu0e}`` (unit beam at the layer top) is, with
+    ``x0 = c_l * Lambda_l^m(mu0) * w / (4 pi) * (2 - delta_m0)`` the source coefficients and
+    ``Xs, Xd`` their sums/differences at +-mu_i:
+    ``rhs = mu0e^2 M^-1 E+ W M^-1 Xs - mu0e M^-1 Xd``, ``Zs = V (V^-1 rhs / (mu0e^2 k^2 - 1))``
+    (eigenbasis V = U L Y, V^-1 = Y^T L^-1 U^-1), ``Zd = mu0e M^-1 (Xs - E- W Zs)``,
+    ``Z+- = (Zs +- Zd) / 2``. Everything linear in ``Lambda^m(mu0)`` is stacked in ``lin``
+    (L, 3N + 2 nmu, n_l) (rows: V^-1 M^-1 E+ W M^-1 Xs | V^-1 M^-1 Xd | Xs | x0 terms of the
+    source function at the view cosines, up | down), to be applied to Lambda^m(mu0); ``hz``
+    (L, nmu, 2N) maps ``[Zs; Zd]`` to the source-function coefficients at the view cosines
+    (up; the down one flips the sign of the Zd part).
     """
-    s, lc_inv, yv, e_plus, e_minus = aux
+    s, lc_inv, yv, em, _ = aux
+    n_l = gprime.shape[1]
+    c = (2.0 * jnp.arange(n_l) + 1.0)[None, :] * gprime  # (L, n_l)
+    x0c = (omega / (4.0 * jnp.pi) * jnp.where(m0, 1.0, 2.0))[:, None] * c  # x0 = x0c Lambda(mu0)
+    ys = ylm_q[None] * (x0c * (1.0 + parity)[None, :])[:, None, :]  # (L, N, n_l): Xs = ys Lambda
+    yd = ylm_q[None] * (x0c * (parity - 1.0)[None, :])[:, None, :]
     u = 1.0 / jnp.sqrt(w_q * mu_q)
-    n_l = gprime.shape[0]
-    c = (2.0 * jnp.arange(n_l) + 1.0) * gprime
-    coef = omega / (4.0 * jnp.pi) * jnp.where(m0, 1.0, 2.0)
-    x0 = coef * c * ylm_0  # (n_l,): D(mu, -mu0) = sum_l c_l Lambda_l(mu) par_l Lambda_l(mu0)
-    x_plus = ylm_q @ (x0 * parity)
-    x_minus = ylm_q @ x0
-    close = jnp.min(jnp.abs(mu0 * k - 1.0)) < MU0_COINCIDENCE
-    mu0e = jnp.where(close, mu0 * (1.0 + MU0_SHIFT), mu0)
-    xs = x_plus + x_minus
-    xd = x_plus - x_minus
-    # rhs = mu0^2 (alpha + beta) M^-1 Xs - mu0 M^-1 Xd, alpha + beta = M^-1 E+ W
-    rhs = mu0e**2 / mu_q * (e_plus @ (w_q / mu_q * xs)) - mu0e / mu_q * xd
-    # eigenbasis of Pi: V = U S Y, V^-1 = Y^T S^-1 U^-1
-    coeff = yv.T @ (lc_inv @ (rhs / u))
-    zs = s @ (coeff / (mu0e**2 * k**2 - 1.0))
-    zd = mu0e / mu_q * (xs - e_minus @ (w_q * zs))
-    return 0.5 * (zs + zd), 0.5 * (zs - zd), mu0e, x0
+    vinv = jnp.swapaxes(yv, 1, 2) @ (lc_inv * (1.0 / u)[None, None, :])  # (L, N, N)
+    # M^-1 E+ W M^-1 ylm = M^-2 ylm - w/2 M^-1 ylm diag(c (1 - par)) G, G = ylm^T W M^-1 ylm
+    gq = ylm_q.T @ ((w_q / mu_q)[:, None] * ylm_q)  # (n_l, n_l)
+    ag = jnp.einsum("il,nlm->nim", ylm_q, (c * (1.0 - parity)[None, :])[:, :, None] * gq[None])
+    f1 = ((ylm_q / mu_q[:, None])[None] - 0.5 * omega[:, None, None] * ag) / mu_q[None, :, None]
+    f1 = f1 * (x0c * (1.0 + parity)[None, :])[:, None, :]
+    b12 = vinv @ jnp.concatenate([f1, yd / mu_q[None, :, None]], axis=2)  # (L, N, 2 n_l)
+    lin = jnp.concatenate([b12[:, :, :n_l], b12[:, :, n_l:], ys,
+                           ylm_u[None] * (x0c * parity[None, :])[:, None, :],
+                           ylm_u[None] * x0c[:, None, :]], axis=1)
+    # source function at the view cosines: w/2 sum_l c_l Lambda_l(mu) sum_i w_i Lambda_l(mu_i) (.)
+    wy = w_q[:, None] * ylm_q  # (N, n_l)
+    ow = (ylm_u.T[:, :, None] * wy.T[:, None, :]).reshape(n_l, -1)  # (n_l, nmu N)
+    qw = 0.25 * omega[:, None]
+    shape = (-1, ylm_u.shape[0], mu_q.shape[0])
+    hz = jnp.concatenate([((qw * c * (1.0 + parity)[None, :]) @ ow).reshape(shape),
+                          ((qw * c * (1.0 - parity)[None, :]) @ ow).reshape(shape)], axis=2)
+    return lin, em, hz
 
 
-def _block_tridiag_solve(lower, diag, upper, rhs):
-    """Solve a block-tridiagonal system by block elimination (lax.scan, differentiable).
+def _block_tridiag_factor(low_top, diag, up_bot):
+    """Matrix-only sweep of block elimination (lax.scan, differentiable) for the block-tridiagonal
+    system of the boundary and continuity conditions; depends on no right-hand side, so a batch
+    of right-hand sides (e.g. a vmap over the solar cosine) factors once.
 
-    lower[r] couples row r to x[r-1] (lower[0] unused), upper[r] to x[r+1] (upper[-1] unused).
-    Shapes: (n, b, b) and rhs (n, b, k).
+    Block row r (size 2n) couples x[r-1] through ``lower_r = [low_top_r; 0]`` and x[r+1] through
+    ``upper_r = [0; up_bot_r]`` (low_top[0] and up_bot[-1] unused); ``diag`` (L, 2n, 2n),
+    ``low_top``, ``up_bot`` (L, n, 2n). Elimination leaves the lower-right n x n block S_r of
+    each diagonal block unchanged (in the solver's sum/difference basis
+    ``S_r = -(b - a e^{-kD})``, whose column-scaled condition number stays below ~3 in the
+    Earth-like, thick and conservative cases tried; Gauss-Jordan with partial pivoting does not
+    see a column scaling), so ``D_r^-1`` follows from ``S_r^-1`` (all layers at once, outside
+    the scan) and the inverse of the Schur complement ``Z_r = P_r - Q_r S_r^-1 R_r`` by matrix
+    products: one n x n Gauss-Jordan per step instead of one of size 2n. Returns
+    ``(low_top, D^-1, G)`` with ``G_r = D_r^-1 upper_r``, for :func:`_block_tridiag_apply`.
     """
-    def fwd(carry, inp):
-        dprev_inv_u, yprev = carry
-        lo, di, up, rh = inp
-        dmod = di - lo @ dprev_inv_u
-        ymod = rh - lo @ yprev
-        sol = solve(dmod, jnp.concatenate([up, ymod], axis=-1))
-        nb = up.shape[-1]
-        return (sol[:, :nb], sol[:, nb:]), (sol[:, :nb], sol[:, nb:])
+    n = low_top.shape[1]
+    low_top = low_top.at[0].set(0.0)
+    up_bot = up_bot.at[-1].set(0.0)
+    s_inv = jax.vmap(inv)(diag[:, n:, n:])  # (L, n, n)
+    w = s_inv @ diag[:, n:, :n]  # S^-1 R (unchanged by elimination)
 
-    nb = diag.shape[-1]
-    init = (jnp.zeros((nb, nb), diag.dtype), jnp.zeros((nb, rhs.shape[-1]), diag.dtype))
-    lower = lower.at[0].set(0.0)
-    upper = upper.at[-1].set(0.0)
-    _, (g, y) = jax.lax.scan(fwd, init, (lower, diag, upper, rhs))
+    def fwd(g_prev, inp):
+        lo, di, up, si, wi = inp
+        pq = di[:n] - lo @ g_prev  # (n, 2n): [P Q], the top block rows after elimination
+        qsw = pq[:, n:] @ jnp.concatenate([si, wi], axis=1)  # [Q S^-1, Q S^-1 R]
+        z_inv = inv(pq[:, :n] - qsw[:, n:])
+        zv = z_inv @ qsw[:, :n]
+        wz = wi @ jnp.concatenate([z_inv, zv], axis=1)
+        right = jnp.concatenate([-zv, si + wz[:, n:]], axis=0)  # D^-1[:, n:]
+        d_inv = jnp.concatenate([jnp.concatenate([z_inv, -wz[:, :n]], axis=0), right], axis=1)
+        g = right @ up
+        return g, (d_inv, g)
 
-    def bwd(xnext, inp):
+    _, (d_inv, g) = jax.lax.scan(fwd, jnp.zeros((2 * n, 2 * n), diag.dtype),
+                                 (low_top, diag, up_bot, s_inv, w))
+    return low_top, d_inv, g
+
+
+def _block_tridiag_apply(fac, rhs):
+    """Solution for right-hand sides ``rhs`` (L, 2n, k) from :func:`_block_tridiag_factor`:
+    two sweeps of matrix products only."""
+    low_top, d_inv, g = fac
+    n = low_top.shape[1]
+
+    def fwd(y_prev, inp):
+        lo, di, rh = inp
+        y = di @ (rh - jnp.concatenate([lo @ y_prev, jnp.zeros_like(rh[n:])], axis=0))
+        return y, y
+
+    _, y = jax.lax.scan(fwd, jnp.zeros(rhs.shape[1:], rhs.dtype), (low_top, d_inv, rhs))
+
+    def bwd(x_next, inp):
         gi, yi = inp
-        x = yi - gi @ xnext
+        x = yi - gi @ x_next
         return x, x
 
     _, xs = jax.lax.scan(bwd, jnp.zeros_like(y[0]), (g, y), reverse=True)
     return xs
+
+
+def _block_tridiag_apply_t(fac, rhs):
+    """``A^-T rhs`` from the factorisation ``A = L U`` of :func:`_block_tridiag_factor` (L: D_r
+    on the diagonal, lower_r below; U: identity, G_r above): ``U^T w = rhs`` forward,
+    ``L^T z = w`` backward; matrix products only."""
+    low_top, d_inv, g = fac
+    n = low_top.shape[1]
+    g_prev = jnp.concatenate([jnp.zeros_like(g[:1]), g[:-1]], axis=0)
+
+    def fwd(w_prev, inp):
+        gp, rh = inp
+        w = rh - jnp.swapaxes(gp, 0, 1) @ w_prev
+        return w, w
+
+    _, w = jax.lax.scan(fwd, jnp.zeros(rhs.shape[1:], rhs.dtype), (g_prev, rhs))
+    lt_next = jnp.concatenate([low_top[1:], jnp.zeros_like(low_top[:1])], axis=0)
+
+    def bwd(z_next, inp):
+        di, lt, wr = inp
+        z = jnp.swapaxes(di, 0, 1) @ (wr - jnp.swapaxes(lt, 0, 1) @ z_next[:n])
+        return z, z
+
+    _, z = jax.lax.scan(bwd, jnp.zeros_like(w[0]), (d_inv, lt_next, w), reverse=True)
+    return z
+
+
+def _block_tridiag_matvec(low_top, diag, up_bot, x):
+    """``A x`` for the block-tridiagonal A of :func:`_block_tridiag_factor` (x: (L, 2n, k))."""
+    n = low_top.shape[1]
+    y = diag @ x
+    top = jnp.concatenate([jnp.zeros_like(x[:1, :n]), low_top[1:] @ x[:-1]], axis=0)
+    bot = jnp.concatenate([up_bot[:-1] @ x[1:], jnp.zeros_like(x[:1, :n])], axis=0)
+    return y + jnp.concatenate([top, bot], axis=1)
+
+
+def _block_tridiag_solve(low_top, diag, up_bot, rhs_a, rhs_b):
+    """Solve the block-tridiagonal system of :func:`_block_tridiag_factor` for two sets of
+    right-hand sides (L, 2n, k_a), (L, 2n, k_b) with one factorisation (e.g. the beam, batched
+    over mu0, and the diffuse sources, not). Derivatives by implicit differentiation
+    (``lax.custom_linear_solve``: ``dx = A^-1 (db - dA x)``, reverse mode one solve with A^T by
+    the same factorisation), so neither mode differentiates through the elimination."""
+    fac = jax.lax.stop_gradient(_block_tridiag_factor(low_top, diag, up_bot))
+
+    def one(rhs):  # (one call per right-hand side: a symbolic-zero cotangent then skips it)
+        return jax.lax.custom_linear_solve(
+            lambda x: _block_tridiag_matvec(low_top, diag, up_bot, x), rhs,
+            solve=lambda _, b: _block_tridiag_apply(fac, b),
+            transpose_solve=lambda _, b: _block_tridiag_apply_t(fac, b))
+
+    return one(rhs_a), one(rhs_b)
 
 
 def _solve_mode(m, ylm_q, ylm_0, ylm_u, parity, omega, gprime, dtau, mu0, view_mu, mu_q, w_q,
@@ -143,11 +287,21 @@ def _solve_mode(m, ylm_q, ylm_0, ylm_u, parity, omega, gprime, dtau, mu0, view_m
     n = mu_q.shape[0]
     m0 = m == 0
     dt = dtau.dtype
-    eig = jax.vmap(_mode_layer_eigen, in_axes=(0, 0, None, None, None, None))
-    a, b, k, aux = eig(omega, gprime, ylm_q, parity, mu_q, w_q)
-    part = jax.vmap(_mode_layer_particular,
-                    in_axes=(0, 0, None, None, None, None, None, None, 0, 0, None))
-    zp, zm, mu0e, x0 = part(omega, gprime, ylm_q, ylm_0, parity, mu_q, w_q, mu0, k, aux, m0)
+    a, b, k, aux = _mode_eigen(omega, gprime, ylm_q, parity, mu_q, w_q)
+    lin, em, hz = _mode_beam_ops(omega, gprime, ylm_q, ylm_u, parity, mu_q, w_q, m0, aux)
+    # beam particular solution (the part that depends on mu0: matrix products only)
+    nmu = view_mu.shape[0]
+    close = jnp.min(jnp.abs(mu0 * k - 1.0), axis=1) < MU0_COINCIDENCE  # (L,)
+    mu0e = jnp.where(close, mu0 * (1.0 + MU0_SHIFT), mu0)
+    t = jnp.einsum("nrl,l->nr", lin, ylm_0)  # (L, 3N + 2 nmu)
+    coeff = mu0e[:, None] ** 2 * t[:, :n] - mu0e[:, None] * t[:, n:2 * n]
+    zs = jnp.einsum("nij,nj->ni", aux[0], coeff / (mu0e[:, None] ** 2 * k**2 - 1.0))
+    zd = mu0e[:, None] / mu_q[None, :] * (t[:, 2 * n:3 * n] - jnp.einsum("nij,nj->ni", em, zs))
+    zp, zm = 0.5 * (zs + zd), 0.5 * (zs - zd)
+    hz_s = jnp.einsum("nuj,nj->nu", hz[:, :, :n], zs)
+    hz_d = jnp.einsum("nuj,nj->nu", hz[:, :, n:], zd)
+    hz_up = hz_s + hz_d + t[:, 3 * n:3 * n + nmu]  # (L, nmu) source coefficients, beam
+    hz_dn = hz_s - hz_d + t[:, 3 * n + nmu:]
 
     tau_cum = jnp.concatenate([jnp.zeros((1,), dt), jnp.cumsum(dtau)])
     beam_top = jnp.exp(-tau_cum[:-1] / mu0)  # (L,) beam at each layer top
@@ -158,40 +312,29 @@ def _solve_mode(m, ylm_q, ylm_0, ylm_u, parity, omega, gprime, dtau, mu0, view_m
     m0f = jnp.where(m0, 1.0, 0.0).astype(dt)
     refl = 2.0 * albedo_bc * m0f * (w_q * mu_q)[None, :] * jnp.ones((n, 1), dt)  # (N, N)
 
+    # Unknowns per layer: sigma = (C+ + C-)/2, delta = (C+ - C-)/2 instead of the coefficients
+    # C+- of the two scaled solutions: where k -> 0 in a thin layer the two solutions become the
+    # same vector and C+- an ill-conditioned pair (cond ~ 1e7 for a conservative Rayleigh layer
+    # of tau ~ 1e-4); in the sum/difference basis the system is well conditioned (~1e2). The
+    # differences b - a e^{-k D}, a - b e^{-k D} are formed without cancellation from
+    # b - a = k q and 1 - e^{-k D} = -expm1(-k D).
+    kq = aux[4]
+    om1 = -jnp.expm1(-k * dtau[:, None])[:, None, :]
+    spl = a + bE  # up component at the layer top of sigma; down component at the bottom
+    sbe = b + aE  # down at the top, up at the bottom
+    dab = -kq + b * om1  # a - b e^{-kD}: of delta, up at the top / -(down at the bottom)
+    dbe = kq + a * om1  # b - a e^{-kD}: of delta, down at the top / -(up at the bottom)
     # Block row r: [I- continuity at the top of layer r ; I+ continuity at the bottom of layer r]
-    diag_top = jnp.concatenate([b, aE], axis=2)  # (L, N, 2N)
-    diag_bot = jnp.concatenate([aE, b], axis=2)
-    diag_bot = diag_bot.at[-1].set(jnp.concatenate([aE[-1] - refl @ bE[-1],
-                                                     b[-1] - refl @ a[-1]], axis=1))
+    diag_top = jnp.concatenate([sbe, dbe], axis=2)  # (L, N, 2N)
+    diag_bot = jnp.concatenate([sbe, -dbe], axis=2)
+    diag_bot = diag_bot.at[-1].set(jnp.concatenate([sbe[-1] - refl @ spl[-1],
+                                                     -dbe[-1] + refl @ dab[-1]], axis=1))
     diag = jnp.concatenate([diag_top, diag_bot], axis=1)  # (L, 2N, 2N)
-    zero = jnp.zeros((n_layer, n, 2 * n), dt)
-    low_top = -jnp.concatenate([jnp.roll(bE, 1, axis=0), jnp.roll(a, 1, axis=0)], axis=2)
-    lower = jnp.concatenate([low_top, zero], axis=1)
-    up_bot = -jnp.concatenate([jnp.roll(a, -1, axis=0), jnp.roll(bE, -1, axis=0)], axis=2)
-    upper = jnp.concatenate([zero, up_bot], axis=1)
+    low_top = -jnp.concatenate([jnp.roll(spl, 1, axis=0), -jnp.roll(dab, 1, axis=0)], axis=2)
+    up_bot = -jnp.concatenate([jnp.roll(spl, -1, axis=0), jnp.roll(dab, -1, axis=0)], axis=2)
 
-    # Right-hand sides for the 3 sources
-    zpb = zp * beam_top[:, None]  # particular at layer top
-    zmb = zm * beam_top[:, None]
-    zpb_bot = zpb * e_beam[:, None]
-    zmb_bot = zmb * e_beam[:, None]
-    rhs_top = jnp.concatenate([jnp.zeros((1, n), dt), zmb_bot[:-1]], axis=0) - zmb  # (L, N)
-    rhs_bot = jnp.concatenate([zpb[1:], jnp.zeros((1, n), dt)], axis=0) - zpb_bot
-    surf_beam = albedo_bc * m0f * mu0 * jnp.exp(-tau_cum[-1] / mu0) / jnp.pi
-    rhs_bot = rhs_bot.at[-1].set(surf_beam - zpb_bot[-1] + refl @ zmb_bot[-1])
-    beam_rhs = jnp.concatenate([rhs_top, rhs_bot], axis=1)  # (L, 2N)
-    iso_rhs = jnp.zeros((n_layer, 2 * n), dt).at[0, :n].set(m0f)
-    fl_rhs = jnp.zeros((n_layer, 2 * n), dt).at[-1, n:].set(m0f)
-    rhs = jnp.stack([beam_rhs, iso_rhs, fl_rhs], axis=-1)  # (L, 2N, 3)
-    coef = _block_tridiag_solve(lower, diag, upper, rhs)  # (L, 2N, 3)
-    cp, cm = coef[:, :n, :], coef[:, n:, :]  # (L, N, 3)
-    is_beam = jnp.array([1.0, 0.0, 0.0], dt)
-
-    # Quadrature intensities at TOA (up) and BOA (down)
-    i_top_up = (a[0] @ cp[0] + bE[0] @ cm[0]) + zpb[0][:, None] * is_beam[None, :]  # (N, 3)
-    i_bot_dn = (bE[-1] @ cp[-1] + a[-1] @ cm[-1]) + zmb_bot[-1][:, None] * is_beam[None, :]
-
-    # Source-function integration at the user cosines
+    # Source-function integration at the user cosines: kernels of the homogeneous solutions
+    # (independent of mu0), contracted with the coefficients of all layers in one product
     n_l = gprime.shape[1]
     c = (2.0 * jnp.arange(n_l) + 1.0)[None, :] * gprime  # (L, n_l)
     wy = w_q[:, None] * ylm_q  # (N, n_l)
@@ -207,9 +350,6 @@ def _solve_mode(m, ylm_q, ylm_0, ylm_u, parity, omega, gprime, dtau, mu0, view_m
     h_u_up = half_w * jnp.einsum("ul,nlj->nuj", ylm_u, pu)
     h_d_dn = half_w * jnp.einsum("ul,nlj->nuj", ylm_u, pd * parity[None, :, None])
     h_u_dn = half_w * jnp.einsum("ul,nlj->nuj", ylm_u, pu * parity[None, :, None])
-    pz = proj(zp[:, :, None], zm[:, :, None])[..., 0] * c  # (L, n_l)
-    hz_up = 0.5 * omega[:, None] * (pz @ ylm_u.T) + (x0 * parity[None, :]) @ ylm_u.T  # (L, nmu)
-    hz_dn = 0.5 * omega[:, None] * ((pz * parity[None, :]) @ ylm_u.T) + x0 @ ylm_u.T
 
     mu = view_mu[None, :]  # (1, nmu)
     d = dtau[:, None]  # (L, 1)
@@ -219,26 +359,57 @@ def _solve_mode(m, ylm_q, ylm_0, ylm_u, parity, omega, gprime, dtau, mu0, view_m
     # (1 - e^{-(k + 1/mu) D}) / (1 + k mu) = D/mu * phi1((k + 1/mu) D)
     same_dir = dd / muu * phi1((kk + 1.0 / muu) * dd)
     opp_dir = dd / muu * exp_diff_ratio(kk * dd, dd / muu)
+    att_top = jnp.exp(-tau_cum[:-1, None] / mu)  # (L, nmu)
+    att_all = jnp.exp(-tau_cum[-1] / mu)[0]  # (nmu,)
+    att_bot = jnp.exp(-(tau_cum[-1] - tau_cum[1:, None]) / mu)
+    # up: C+ with decaying-downward solution integrates as same_dir; C- as opp_dir
+    # (kernels of C+, C-) -> (kernels of sigma, delta) = (K+ + K-, K+ - K-)
+    sd = lambda kp, km: jnp.concatenate([kp + km, kp - km], axis=2)
+    k_up = att_top[:, :, None] * sd(h_d_up * same_dir, h_u_up * opp_dir)
+    k_dn = att_bot[:, :, None] * sd(h_d_dn * opp_dir, h_u_dn * same_dir)
+    k_up = jnp.transpose(k_up, (1, 0, 2)).reshape(view_mu.shape[0], -1)  # (nmu, L 2N)
+    k_dn = jnp.transpose(k_dn, (1, 0, 2)).reshape(view_mu.shape[0], -1)
+    top_q = jnp.concatenate([spl[0], dab[0]], axis=1)  # (N, 2N): up intensity at TOA per coef
+    bot_q = jnp.concatenate([spl[-1], -dab[-1]], axis=1)  # down intensity at BOA
+    wmu2 = 2.0 * (w_q * mu_q)
+
+    def homogeneous(coef):  # (L, 2N, J) -> TOA up / BOA down at view cosines and nodes
+        flat = coef.reshape(-1, coef.shape[-1])
+        return k_up @ flat, k_dn @ flat, top_q @ coef[0], bot_q @ coef[-1]
+
+    # Beam (unit fbeam): the only part that depends on mu0
+    zpb = zp * beam_top[:, None]  # particular at layer top
+    zmb = zm * beam_top[:, None]
+    zpb_bot = zpb * e_beam[:, None]
+    zmb_bot = zmb * e_beam[:, None]
+    rhs_top = jnp.concatenate([jnp.zeros((1, n), dt), zmb_bot[:-1]], axis=0) - zmb  # (L, N)
+    rhs_bot = jnp.concatenate([zpb[1:], jnp.zeros((1, n), dt)], axis=0) - zpb_bot
+    surf_beam = albedo_bc * m0f * mu0 * jnp.exp(-tau_cum[-1] / mu0) / jnp.pi
+    rhs_bot = rhs_bot.at[-1].set(surf_beam - zpb_bot[-1] + refl @ zmb_bot[-1])
+    beam_rhs = jnp.concatenate([rhs_top, rhs_bot], axis=1)  # (L, 2N)
+    # diffuse sources (isotropic radiance at the top, isotropic radiance leaving the surface):
+    # no mu0 in them either
+    d_rhs = jnp.zeros((n_layer, 2 * n, 2), dt).at[0, :n, 0].set(m0f).at[-1, n:, 1].set(m0f)
+    # one factorisation (no mu0 in it: shared by a mu0 batch) for the beam and diffuse sources
+    coef_b, coef_d = _block_tridiag_solve(low_top, diag, up_bot, beam_rhs[:, :, None], d_rhs)
+    toa_b, boa_b, top_b, bot_b = homogeneous(coef_b)
+    toa_d, boa_d, top_d, bot_d = homogeneous(coef_d)
+    i_surf_d = m0f * albedo_bc * (wmu2 @ bot_d) + jnp.stack([jnp.zeros((), dt), m0f])
+    toa_d = toa_d + att_all[:, None] * i_surf_d[None, :]
+    boa_d = boa_d + att_all[:, None] * jnp.stack([m0f, jnp.zeros((), dt)])[None, :]
+
     beam_int_up = mu0e[:, None] / (mu0e[:, None] + mu) * (-jnp.expm1(-d * (1.0 / mu0e[:, None]
                                                                             + 1.0 / mu)))
     beam_int_dn = d / mu * exp_diff_ratio(d / mu0e[:, None], d / mu)
-    # up: C+ with decaying-downward solution integrates as same_dir; C- as opp_dir
-    src_up = (jnp.einsum("nuj,nuj,njs->nus", h_d_up, same_dir, cp)
-              + jnp.einsum("nuj,nuj,njs->nus", h_u_up, opp_dir, cm))
-    src_up = src_up + (beam_top[:, None] * hz_up * beam_int_up)[:, :, None] * is_beam[None, None, :]
-    src_dn = (jnp.einsum("nuj,nuj,njs->nus", h_d_dn, opp_dir, cp)
-              + jnp.einsum("nuj,nuj,njs->nus", h_u_dn, same_dir, cm))
-    src_dn = src_dn + (beam_top[:, None] * hz_dn * beam_int_dn)[:, :, None] * is_beam[None, None, :]
+    top_b = top_b[:, 0] + zpb[0]
+    bot_b = bot_b[:, 0] + zmb_bot[-1]
+    i_surf_b = m0f * albedo_bc * (wmu2 @ bot_b) + surf_beam
+    toa_b = (toa_b[:, 0] + att_all * i_surf_b
+             + jnp.sum(att_top * beam_top[:, None] * hz_up * beam_int_up, axis=0))
+    boa_b = boa_b[:, 0] + jnp.sum(att_bot * beam_top[:, None] * hz_dn * beam_int_dn, axis=0)
 
-    flux_dn_q = 2.0 * (w_q * mu_q) @ i_bot_dn  # (3,) /pi: diffuse flux / pi
-    i_surf = m0f * albedo_bc * flux_dn_q + jnp.stack([surf_beam, jnp.zeros((), dt), m0f])
-    att_top = jnp.exp(-tau_cum[:-1, None] / mu)  # (L, nmu)
-    att_all = jnp.exp(-tau_cum[-1] / mu)  # (1, nmu)
-    att_bot = jnp.exp(-(tau_cum[-1] - tau_cum[1:, None]) / mu)
-    toa_up = att_all[0][:, None] * i_surf[None, :] + jnp.einsum("nu,nus->us", att_top, src_up)
-    boa_dn = jnp.einsum("nu,nus->us", att_bot, src_dn)
-    boa_dn = boa_dn + att_all[0][:, None] * jnp.array([0.0, 1.0, 0.0], dt)[None, :] * m0f
-    return toa_up.T, boa_dn.T, i_top_up.T, i_bot_dn.T
+    cat = lambda x_b, x_d: jnp.concatenate([x_b[None, :], x_d.T], axis=0)  # (3, .)
+    return cat(toa_b, toa_d), cat(boa_b, boa_d), cat(top_b, top_d), cat(bot_b, bot_d)
 
 
 def _single_scatter(phase_up, phase_dn, omega, tau_cum, mu0, view_mu):

@@ -124,13 +124,19 @@ def _scalar(s):
             + s.S_bottom + s.T_mu0_total)
 
 
+def _pydisort_timings():
+    """pydisort's median seconds per solve by layer count ("1", "40") and nstr, from
+    ../shared/reference/disort/timing.json ({} when it is not there)."""
+    if not SHARED_TIMING.exists():
+        return {}
+    with open(SHARED_TIMING, encoding="utf-8") as fh:
+        summ = json.load(fh)["summary_median_s"]
+    return {"1": summ["a_rayleigh_1layer_tau0.25 | intensities_12mu_x_3dphi_2levels | accur=0"],
+            "40": summ["d_earthlike_40layers_550nm | intensities_12mu_x_3dphi_2levels | accur=0"]}
+
+
 def speed_table(nstrs_1, nstrs_40, reps):
-    pyd = {}
-    if SHARED_TIMING.exists():
-        with open(SHARED_TIMING, encoding="utf-8") as fh:
-            summ = json.load(fh)["summary_median_s"]
-        pyd["1"] = summ["a_rayleigh_1layer_tau0.25 | intensities_12mu_x_3dphi_2levels | accur=0"]
-        pyd["40"] = summ["d_earthlike_40layers_550nm | intensities_12mu_x_3dphi_2levels | accur=0"]
+    pyd = _pydisort_timings()
     rows = []
     wl = jnp.repeat(jnp.linspace(400.0, 700.0, 16), 4)  # includes 550 nm
     mu0s = jnp.tile(jnp.array([0.3, 0.5, 0.7, 0.9]), 16)
@@ -184,12 +190,7 @@ def _max_rel(a, b):
 
 def shared_table(nstrs_1, nstrs_40, reps):
     """64 combinations = 8 wavelengths x 8 mu0, mu0 batch sharing each wavelength's layers."""
-    pyd = {}
-    if SHARED_TIMING.exists():
-        with open(SHARED_TIMING, encoding="utf-8") as fh:
-            summ = json.load(fh)["summary_median_s"]
-        pyd["1"] = summ["a_rayleigh_1layer_tau0.25 | intensities_12mu_x_3dphi_2levels | accur=0"]
-        pyd["40"] = summ["d_earthlike_40layers_550nm | intensities_12mu_x_3dphi_2levels | accur=0"]
+    pyd = _pydisort_timings()
     mu0s = jnp.asarray(SHARED_MU0)
     alb = jnp.linspace(0.1, 0.4, SHARED_WL)  # one albedo per wavelength
     wl = jnp.linspace(400.0, 700.0, SHARED_WL)

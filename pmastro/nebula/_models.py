@@ -81,6 +81,13 @@ class EllipsoidalShellDensity(AbstractDensity):
         return jnp.exp(p["log_peak"] - 0.5 * ((rho - 1.0) / p["width"]) ** 2)
 
 
+def _axis_frame(p, x):
+    """``x`` in the body frame of centre (x0, y0, 0) and ZYZ angles (alpha, beta, 0)."""
+    c = jnp.stack([p["x0"], p["y0"], jnp.zeros_like(p["x0"])])
+    rot = rotation_zyz(jnp.stack([p["alpha"], p["beta"], jnp.zeros_like(p["alpha"])]))
+    return rot.T @ (x - c)
+
+
 class BipolarDensity(AbstractDensity):
     """:class:`pmastro.media.BipolarNebula`'s hourglass: radius ``R = waist + (lobe - waist)
     |cos theta|^sharpness`` about the body z axis, oriented by ZYZ angles (alpha, beta, 0)."""
@@ -91,9 +98,11 @@ class BipolarDensity(AbstractDensity):
                 "beta", "log_peak")
 
     def __call__(self, p, x):
-        c = jnp.stack([p["x0"], p["y0"], jnp.zeros_like(p["x0"])])
-        rot = rotation_zyz(jnp.stack([p["alpha"], p["beta"], jnp.zeros_like(p["alpha"])]))
-        xb = rot.T @ (x - c)
+        return self.in_body_frame(p, _axis_frame(p, x))
+
+    @staticmethod
+    def in_body_frame(p, xb):
+        """The hourglass density at ``xb``, already in the body frame (axis = z)."""
         r = _safe_norm(xb)
         cos = jnp.where(r > 0, xb[2] / jnp.where(r > 0, r, 1.0), 0.0)
         ac = jnp.abs(cos)
@@ -122,15 +131,13 @@ class BipolarBarrelDensity(AbstractDensity):
                                          "body_log_peak")
 
     def __call__(self, p, x):
-        c = jnp.stack([p["x0"], p["y0"], jnp.zeros_like(p["x0"])])
-        rot = rotation_zyz(jnp.stack([p["alpha"], p["beta"], jnp.zeros_like(p["alpha"])]))
-        xb = rot.T @ (x - c)
+        xb = _axis_frame(p, x)  # one frame for both components
         r_perp = _safe_norm(xb[:2])
         q = p["body_power"]
         rho = _safe_pow(_safe_pow(r_perp / p["body_a"], q)
                         + _safe_pow(jnp.abs(xb[2]) / p["body_c"], q), 1.0 / q)
         body = jnp.exp(p["body_log_peak"] - 0.5 * ((rho - 1.0) / p["body_width"]) ** 2)
-        return BipolarDensity()(p, x) + body
+        return BipolarDensity.in_body_frame(p, xb) + body
 
 
 class GaussianMixtureDensity(AbstractDensity):

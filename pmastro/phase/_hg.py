@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+from functools import partial
+
+import jax
 import jax.numpy as jnp
 
 from .._checks import as_float_array, check_closed_range, check_open_range
@@ -47,10 +50,23 @@ def _hg_sample(g, u):
     return jnp.clip(mu, -1.0, 1.0)
 
 
+@partial(jax.custom_jvp, nondiff_argnums=(1,))
 def _hg_legendre(g, n: int):
-    # chi_l = g^l as a cumulative product: jnp.power(g, 0) has a NaN gradient at g = 0.
+    """Legendre moments ``chi_l = g^l``, l = 0..n-1, as a cumulative product
+    (``jnp.power(g, 0)`` has a NaN gradient at g = 0)."""
     ones = jnp.ones((1,), dtype=jnp.result_type(g))
     return jnp.cumprod(jnp.concatenate([ones, jnp.broadcast_to(g, (max(n - 1, 0),))]))[:n]
+
+
+@_hg_legendre.defjvp
+def _hg_legendre_jvp(n, primals, tangents):
+    # d chi_l / dg = l g^(l-1) = l chi_{l-1}: elementwise, so reverse mode is one product instead
+    # of the transpose of a 257-term cumulative product (which dominated the solver's gradient
+    # at few streams)
+    (g,), (dg,) = primals, tangents
+    chi = _hg_legendre(g, n)
+    prev = jnp.concatenate([jnp.zeros((1,), chi.dtype), chi[:-1]])[:n]
+    return chi, jnp.arange(n, dtype=chi.dtype) * prev * dg
 
 
 def _check_g(name: str, g):

@@ -485,16 +485,25 @@ def solve_column(tau, ssa, pmom, phase_up, phase_dn, mu0, view_mu, dphi_rad, alb
     out["toa_up_I_single_scatter"] = ss_up
     out["boa_down_I_single_scatter"] = ss_dn
     if corrections:
+        # the truncated phase function's single scattering, as the modes solved contain it
+        modes = (ylm_0, ylm_u, parity, cosm) if n_modes < nstr else None
         corr_up, corr_dn = _nt_corrections(pmom, gprime, f, ssa, omega_s, tau, tau_s, phase_up,
-                                           phase_dn, mu0, view_mu, dphi_rad, nstr=nstr)
+                                           phase_dn, mu0, view_mu, dphi_rad, nstr=nstr,
+                                           modes=modes)
         out["toa_up_I"] = out["toa_up_I"].at[0].add(corr_up)
         out["boa_down_I"] = out["boa_down_I"].at[0].add(corr_dn)
     return out
 
 
 def _nt_corrections(pmom, gprime, f, ssa, omega_s, tau, tau_s, phase_up, phase_dn, mu0, view_mu,
-                    dphi_rad, *, nstr):
-    """TMS (up and down) and IMS (down, aureole) corrections, as DISORT 2.0 (STWL sec. 3.6)."""
+                    dphi_rad, *, nstr, modes=None):
+    """TMS (up and down) and IMS (down, aureole) corrections, as DISORT 2.0 (STWL sec. 3.6).
+
+    ``modes = (ylm_0, ylm_u, parity, cosm)`` when only ``n_modes < nstr`` azimuthal modes were
+    solved: the single scattering of the truncated phase function that TMS subtracts is then
+    the part those modes hold (addition theorem, ``P_l(cos Theta) = sum_m (2 - delta_m0)
+    Lambda_l^m(mu) Lambda_l^m(mu') cos(m dphi)``), so the correction replaces exactly what the
+    solution contains; with all modes the sum equals the Legendre series."""
     dt = tau.dtype
     tau_cum_s = jnp.concatenate([jnp.zeros((1,), dt), jnp.cumsum(tau_s)])
     n_l = nstr
@@ -502,9 +511,16 @@ def _nt_corrections(pmom, gprime, f, ssa, omega_s, tau, tau_s, phase_up, phase_d
     corr = []
     cos_up = _safe_cos(mu0, view_mu, dphi_rad, 1.0)
     cos_dn = _safe_cos(mu0, view_mu, dphi_rad, -1.0)
-    for cth, ph_exact in ((cos_up, phase_up), (cos_dn, phase_dn)):
-        pl = legendre(cth, n_l)  # (n_l, nphi, nmu)
-        phasm = jnp.einsum("nl,lpu->npu", c, pl)
+    for sgn, cth, ph_exact in ((True, cos_up, phase_up), (False, cos_dn, phase_dn)):
+        if modes is None:
+            pl = legendre(cth, n_l)  # (n_l, nphi, nmu)
+            phasm = jnp.einsum("nl,lpu->npu", c, pl)
+        else:
+            ylm_0, ylm_u, parity, cosm = modes  # (M, n_l), (M, n_l, nmu), (M, n_l), (M, nphi)
+            wm = jnp.where(jnp.arange(ylm_0.shape[0]) == 0, 1.0, 2.0)[:, None] * ylm_0
+            if sgn:  # up: directions +mu and -mu0, Lambda(-mu0) = parity Lambda(mu0)
+                wm = wm * parity
+            phasm = jnp.einsum("nl,ml,mlu,mp->npu", c, wm, ylm_u, cosm)
         phast = ph_exact / (1.0 - f * ssa)[:, None, None]
         corr.append((phast, phasm))
     (t_up, m_up), (t_dn, m_dn) = corr

@@ -1,0 +1,106 @@
+"""Plane-parallel solver with fewer azimuthal modes than streams: error and speed.
+
+    python benchmarks/scripts/pp_modes.py [--nstr-error 8,16,32] [--nstr-speed 8,16] [--reps 7]
+
+Error: largest relative error over the 6 x 3 view grid of TOA reflectance and BOA diffuse
+radiance against the DISORT nstr = 128 references (tests/data/disort/cases.json), for the
+azimuth-dependent cases (Henyey-Greenstein mu0 = 0.5, Earth-like 450 nm), at n_modes = nstr/4,
+nstr/2, 3 nstr/4, nstr. Speed: the shared-geometry 40-layer batch of `pmastro bench
+planeparallel` (8 wavelengths x 8 mu0, best of vmap / lax.map over wavelengths), per solve.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import statistics
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+jax.config.update("jax_enable_x64", True)
+
+from pmastro.bench.planeparallel import DPHI, SHARED_MU0, SHARED_WL, VIEW_MU  # noqa: E402
+from pmastro.planeparallel import Atmosphere, solve  # noqa: E402
+from pmastro.planeparallel._cli import parse_case  # noqa: E402
+
+CASES = pathlib.Path(__file__).resolve().parents[2] / "tests" / "data" / "disort" / "cases.json"
+
+
+def _err(sol, ref):
+    out = 0.0
+    for k in ("toa_up_reflectance", "boa_down_diffuse_I"):
+        a, b = np.asarray(getattr(sol, k)), np.asarray(ref[k])
+        out = max(out, float(np.max(np.abs(a - b) / np.abs(b))))
+    return out
+
+
+def _modes(nstr):
+    return sorted({nstr // 4, nstr // 2, 3 * nstr // 4, nstr})
+
+
+def error_table(nstrs):
+    cases = [c for c in json.loads(CASES.read_text()) if c["id"].startswith("d_")
+             or (c["id"].startswith("c_") and c["inputs"]["mu0"] != 1.0)]
+    print("| case | nstr | " + " | ".join(f"M = {f}" for f in ("nstr/4", "nstr/2", "3nstr/4",
+                                                             "nstr")) + " |")
+    print("| --- | --- | --- | --- | --- | --- |")
+    for n in nstrs:
+        for c in cases:
+            lay, kw = parse_case(c, 0)
+            errs = [_err(solve(lay, nstr=n, n_modes=m, **kw), c["outputs"]) for m in _modes(n)]
+            print(f"| {c['id']} | {n} | " + " | ".join(f"{e:.1e}" for e in errs) + " |",
+                  flush=True)
+
+
+def _median(fn, args, reps):
+    jax.block_until_ready(fn(*args))
+    jax.block_until_ready(fn(*args))
+    ts = []
+    for _ in range(reps):
+        t = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        ts.append(time.perf_counter() - t)
+    return statistics.median(ts)
+
+
+def speed_table(nstrs, reps):
+    mu0s = jnp.asarray(SHARED_MU0)
+    alb = jnp.linspace(0.1, 0.4, SHARED_WL)
+    built = [Atmosphere().layers(float(w)) for w in np.linspace(400.0, 700.0, SHARED_WL)]
+    xs = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *built)
+    print("| nstr | n_modes | per solve [s], best of vmap / lax.map | vs all modes |")
+    print("| --- | --- | --- | --- |")
+    for n in nstrs:
+        full = None
+        for m in reversed(_modes(n)):
+            def f(lay, mu0, a, m=m):
+                return solve(lay, mu0=mu0, view_mu=VIEW_MU, view_dphi_deg=DPHI, albedo=a,
+                             nstr=n, n_modes=m)
+            per = jax.vmap(f, in_axes=(None, 0, None))
+            sv = jax.jit(jax.vmap(per, in_axes=(0, None, 0)))
+            sm = jax.jit(lambda x, mu, a, per=per: jax.lax.map(lambda t: per(t[0], mu, t[1]),
+                                                                (x, a)))
+            t = min(_median(sv, (xs, mu0s, alb), reps), _median(sm, (xs, mu0s, alb), reps)) / 64
+            full = t if full is None else full
+            print(f"| {n} | {m} | {t:.2e} | {full / t:.2f}x |", flush=True)
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--nstr-error", default="8,16,32")
+    ap.add_argument("--nstr-speed", default="8,16")
+    ap.add_argument("--reps", type=int, default=7)
+    a = ap.parse_args()
+    ints = lambda s: [int(x) for x in s.split(",") if x]
+    if a.nstr_error:
+        error_table(ints(a.nstr_error))
+    if a.nstr_speed:
+        speed_table(ints(a.nstr_speed), a.reps)
+
+
+if __name__ == "__main__":
+    main()

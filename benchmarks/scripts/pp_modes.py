@@ -14,8 +14,6 @@ from __future__ import annotations
 import argparse
 import json
 import pathlib
-import statistics
-import time
 
 import jax
 import jax.numpy as jnp
@@ -23,7 +21,7 @@ import numpy as np
 
 jax.config.update("jax_enable_x64", True)
 
-from pmastro.bench.planeparallel import DPHI, SHARED_MU0, SHARED_WL, VIEW_MU  # noqa: E402
+from pmastro.bench.planeparallel import DPHI, SHARED_MU0, SHARED_WL, VIEW_MU, _median_time  # noqa: E402
 from pmastro.planeparallel import Atmosphere, solve  # noqa: E402
 from pmastro.planeparallel._cli import parse_case  # noqa: E402
 
@@ -56,17 +54,6 @@ def error_table(nstrs):
                   flush=True)
 
 
-def _median(fn, args, reps):
-    jax.block_until_ready(fn(*args))
-    jax.block_until_ready(fn(*args))
-    ts = []
-    for _ in range(reps):
-        t = time.perf_counter()
-        jax.block_until_ready(fn(*args))
-        ts.append(time.perf_counter() - t)
-    return statistics.median(ts)
-
-
 def speed_table(nstrs, reps):
     mu0s = jnp.asarray(SHARED_MU0)
     alb = jnp.linspace(0.1, 0.4, SHARED_WL)
@@ -77,16 +64,21 @@ def speed_table(nstrs, reps):
     for n in nstrs:
         full = None
         for m in reversed(_modes(n)):
-            def f(lay, mu0, a, m=m):
+            def f(lay, mu0, a, m=m, n=n):
                 return solve(lay, mu0=mu0, view_mu=VIEW_MU, view_dphi_deg=DPHI, albedo=a,
                              nstr=n, n_modes=m)
+
             per = jax.vmap(f, in_axes=(None, 0, None))
+
+            def mapped(x, mu, a, per=per):
+                return jax.lax.map(lambda p: per(p[0], mu, p[1]), (x, a))
+
             sv = jax.jit(jax.vmap(per, in_axes=(0, None, 0)))
-            sm = jax.jit(lambda x, mu, a, per=per: jax.lax.map(lambda t: per(t[0], mu, t[1]),
-                                                                (x, a)))
-            t = min(_median(sv, (xs, mu0s, alb), reps), _median(sm, (xs, mu0s, alb), reps)) / 64
-            full = t if full is None else full
-            print(f"| {n} | {m} | {t:.2e} | {full / t:.2f}x |", flush=True)
+            sm = jax.jit(mapped)
+            args = (xs, mu0s, alb)
+            sec = min(_median_time(sv, args, reps), _median_time(sm, args, reps)) / 64
+            full = sec if full is None else full
+            print(f"| {n} | {m} | {sec:.2e} | {full / sec:.2f}x |", flush=True)
 
 
 def main():

@@ -85,7 +85,7 @@ def test_mode_sum_of_truncated_phase_equals_legendre_series():
              jnp.asarray((-1.0) ** (ls[None, :] + ms[:, None])),
              jnp.cos(jnp.asarray(ms, float)[:, None] * dphi[None, :]))
     args = (pmom, gprime, f, ssa, omega_s, tau, tau_s, ph, ph, mu0, view_mu, dphi)
-    a = _nt_corrections(*args, nstr=nstr)
-    b = _nt_corrections(*args, nstr=nstr, modes=modes)
+    a = jax.jit(lambda *x: _nt_corrections(*x, nstr=nstr))(*args)
+    b = jax.jit(lambda m, *x: _nt_corrections(*x, nstr=nstr, modes=m))(modes, *args)
     for x, y in zip(a, b, strict=True):
         np.testing.assert_allclose(np.asarray(y), np.asarray(x), rtol=1e-11, atol=1e-14)

@@ -16,13 +16,12 @@ import json
 import pathlib
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 jax.config.update("jax_enable_x64", True)
 
-from pmastro.bench.planeparallel import DPHI, SHARED_MU0, SHARED_WL, VIEW_MU, _median_time  # noqa: E402
-from pmastro.planeparallel import Atmosphere, solve  # noqa: E402
+from pmastro.bench.planeparallel import DPHI, VIEW_MU, _median_time, shared_inputs_40  # noqa: E402
+from pmastro.planeparallel import solve  # noqa: E402
 from pmastro.planeparallel._cli import parse_case  # noqa: E402
 
 CASES = pathlib.Path(__file__).resolve().parents[2] / "tests" / "data" / "disort" / "cases.json"
@@ -55,10 +54,7 @@ def error_table(nstrs):
 
 
 def speed_table(nstrs, reps):
-    mu0s = jnp.asarray(SHARED_MU0)
-    alb = jnp.linspace(0.1, 0.4, SHARED_WL)
-    built = [Atmosphere().layers(float(w)) for w in np.linspace(400.0, 700.0, SHARED_WL)]
-    xs = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *built)
+    xs, mu0s, alb = shared_inputs_40()
     print("| nstr | n_modes | per solve [s], best of vmap / lax.map | vs all modes |")
     print("| --- | --- | --- | --- |")
     for n in nstrs:

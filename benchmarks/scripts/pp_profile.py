@@ -18,12 +18,11 @@ import tempfile
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 jax.config.update("jax_enable_x64", True)
 
-from pmastro.bench.planeparallel import DPHI, SHARED_MU0, SHARED_WL, VIEW_MU, _scalar  # noqa: E402
-from pmastro.planeparallel import Atmosphere, solve  # noqa: E402
+from pmastro.bench.planeparallel import DPHI, VIEW_MU, _scalar, shared_inputs_40  # noqa: E402
+from pmastro.planeparallel import solve  # noqa: E402
 
 _SKIP = ("Thunk", "Pjit", "$", "Common", "Parse")
 
@@ -60,10 +59,7 @@ def main():
     ap.add_argument("--grad", action="store_true")
     ap.add_argument("--top", type=int, default=25)
     a = ap.parse_args()
-    mu0s = jnp.asarray(SHARED_MU0)
-    alb = jnp.linspace(0.1, 0.4, SHARED_WL)
-    built = [Atmosphere().layers(float(w)) for w in np.linspace(400.0, 700.0, SHARED_WL)]
-    xs = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *built)
+    xs, mu0s, alb = shared_inputs_40()
 
     def f(lay, m, alb):
         return solve(lay, mu0=m, view_mu=VIEW_MU, view_dphi_deg=DPHI, albedo=alb, nstr=a.nstr)

@@ -188,12 +188,18 @@ def _max_rel(a, b):
     return out
 
 
+def shared_inputs_40():
+    """The shared-geometry 40-layer batch: (layers stacked over SHARED_WL wavelengths 400-700 nm,
+    the SHARED_MU0 solar cosines, one albedo per wavelength)."""
+    built = [Atmosphere().layers(float(w)) for w in np.linspace(400.0, 700.0, SHARED_WL)]
+    xs = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *built)
+    return xs, jnp.asarray(SHARED_MU0), jnp.linspace(0.1, 0.4, SHARED_WL)
+
+
 def shared_table(nstrs_1, nstrs_40, reps):
     """64 combinations = 8 wavelengths x 8 mu0, mu0 batch sharing each wavelength's layers."""
     pyd = _pydisort_timings()
-    mu0s = jnp.asarray(SHARED_MU0)
-    alb = jnp.linspace(0.1, 0.4, SHARED_WL)  # one albedo per wavelength
-    wl = jnp.linspace(400.0, 700.0, SHARED_WL)
+    xs40, mu0s, alb = shared_inputs_40()
     rows = []
     for nl, nstrs in (("1", nstrs_1), ("40", nstrs_40)):
         if not nstrs:
@@ -201,8 +207,7 @@ def shared_table(nstrs_1, nstrs_40, reps):
         if nl == "1":
             xs = jnp.linspace(0.05, 1.0, SHARED_WL)  # Rayleigh tau per "wavelength"
         else:
-            built = [Atmosphere().layers(float(w)) for w in np.asarray(wl)]
-            xs = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *built)
+            xs = xs40
         # the same 64 combinations as independent columns (wavelength-major)
         cols = jax.tree_util.tree_map(lambda x: jnp.repeat(x, len(SHARED_MU0), axis=0), xs)
         mu0_cols = jnp.tile(mu0s, SHARED_WL)

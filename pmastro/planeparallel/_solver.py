@@ -511,16 +511,16 @@ def _nt_corrections(pmom, gprime, f, ssa, omega_s, tau, tau_s, phase_up, phase_d
     corr = []
     cos_up = _safe_cos(mu0, view_mu, dphi_rad, 1.0)
     cos_dn = _safe_cos(mu0, view_mu, dphi_rad, -1.0)
-    for sgn, cth, ph_exact in ((True, cos_up, phase_up), (False, cos_dn, phase_dn)):
+    if modes is not None:
+        ylm_0, ylm_u, parity, cosm = modes  # (M, n_l), (M, n_l, nmu), (M, n_l), (M, nphi)
+        wm_dn = jnp.where(jnp.arange(ylm_0.shape[0]) == 0, 1.0, 2.0)[:, None] * ylm_0
+        # up: directions +mu and -mu0, Lambda(-mu0) = parity Lambda(mu0)
+        weights = (wm_dn * parity, wm_dn)
+    for i, (cth, ph_exact) in enumerate(((cos_up, phase_up), (cos_dn, phase_dn))):
         if modes is None:
-            pl = legendre(cth, n_l)  # (n_l, nphi, nmu)
-            phasm = jnp.einsum("nl,lpu->npu", c, pl)
+            phasm = jnp.einsum("nl,lpu->npu", c, legendre(cth, n_l))  # legendre: (n_l, nphi, nmu)
         else:
-            ylm_0, ylm_u, parity, cosm = modes  # (M, n_l), (M, n_l, nmu), (M, n_l), (M, nphi)
-            wm = jnp.where(jnp.arange(ylm_0.shape[0]) == 0, 1.0, 2.0)[:, None] * ylm_0
-            if sgn:  # up: directions +mu and -mu0, Lambda(-mu0) = parity Lambda(mu0)
-                wm = wm * parity
-            phasm = jnp.einsum("nl,ml,mlu,mp->npu", c, wm, ylm_u, cosm)
+            phasm = jnp.einsum("nl,ml,mlu,mp->npu", c, weights[i], ylm_u, cosm)
         phast = ph_exact / (1.0 - f * ssa)[:, None, None]
         corr.append((phast, phasm))
     (t_up, m_up), (t_dn, m_dn) = corr

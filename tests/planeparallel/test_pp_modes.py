@@ -37,14 +37,12 @@ def test_truncated_modes_keep_exact_single_scattering():
     full = _solve(0.01, None)
     i_full = np.asarray(full.toa_up_I)
     ms = np.abs(i_full - np.asarray(full.toa_up_I_single_scatter))
-    worst = []
-    for m in (4, 8, 12):
-        part = np.asarray(_solve(0.01, m).toa_up_I)
-        worst.append(float(np.max(np.abs(part - i_full) / ms)))
+    parts = {m: _solve(0.01, m) for m in (4, 8, 12)}
+    worst = [float(np.max(np.abs(np.asarray(p.toa_up_I) - i_full) / ms)) for p in parts.values()]
     assert worst[0] < 0.5, worst
     assert worst[2] < worst[1] < worst[0], worst
     # downward diffuse radiance at the bottom: same bound
-    part = _solve(0.01, 4)
+    part = parts[4]
     d_full = np.asarray(full.boa_down_diffuse_I)
     d_ms = np.abs(d_full - np.asarray(full.boa_down_I_single_scatter))
     assert np.max(np.abs(np.asarray(part.boa_down_diffuse_I) - d_full) / d_ms) < 0.5

@@ -61,8 +61,8 @@ def _hg_legendre(g, n: int):
 @_hg_legendre.defjvp
 def _hg_legendre_jvp(n, primals, tangents):
     # d chi_l / dg = l g^(l-1) = l chi_{l-1}: elementwise, so reverse mode is one product instead
-    # of the transpose of a 257-term cumulative product (halves the compile time of the
-    # plane-parallel gradient at nstr 8; run time unchanged)
+    # of the transpose of a 257-term cumulative product (the 40-layer gradient at nstr 8:
+    # compile 56 -> 33 s, run 8.7e-2 -> 7.7e-2 s; benchmarks/scripts/pp_ab.py)
     (g,), (dg,) = primals, tangents
     chi = _hg_legendre(g, n)
     prev = jnp.concatenate([jnp.zeros((1,), chi.dtype), chi[:-1]])[:n]

@@ -61,6 +61,37 @@ def sqrt_spd(p):
     return (q * r[None, :]) @ q.T, (q / r[None, :]) @ q.T
 
 
+# Matrices up to this size are eliminated by unrolled steps, larger ones in a loop. Measured
+# (one HG layer, nstr 128, n = 64): unrolled, 26 s to compile and 0.51 s per solve; in a loop 5 s
+# and 0.68 s. At 40 layers, nstr 64 (n = 32): 16 s / 1.0 s unrolled, 8 s / 1.4 s in a loop, so
+# n = 32 stays unrolled (batched work at 64 streams keeps its speed).
+UNROLL_MAX = 32
+
+
+def _gj_inverse_loop(a):
+    """``a^-1`` as :func:`_gj_inverse` but in a ``fori_loop`` over the columns, on the full
+    (n, 2n) matrix (for n > ``UNROLL_MAX``, where unrolled steps make the compile time grow
+    with n; see there)."""
+    n = a.shape[-1]
+    dt = a.dtype
+    rows = jnp.arange(n)
+    eye = jnp.eye(n, dtype=dt)
+    m0 = jnp.concatenate([a, eye], axis=-1)
+
+    def step(j, m):
+        col = jax.lax.dynamic_slice_in_dim(m, j, 1, axis=1)[:, 0]
+        ep = (rows == jnp.argmax(jnp.where(rows >= j, jnp.abs(col), -1.0))).astype(dt)
+        ej = (rows == j).astype(dt)
+        row_p = jnp.sum(ep[:, None] * m, axis=0)
+        row_j = jnp.sum(ej[:, None] * m, axis=0)
+        m = m + (ej - ep)[:, None] * (row_p - row_j)[None, :]  # exchange rows j and p
+        piv = row_p / jnp.sum(ep * col)
+        f = jnp.where(rows == j, 0.0, jax.lax.dynamic_slice_in_dim(m, j, 1, axis=1)[:, 0])
+        return m - f[:, None] * piv[None, :] + ej[:, None] * (piv - row_p)[None, :]
+
+    return jax.lax.fori_loop(0, n, step, m0)[:, n:]
+
+
 def _gj_inverse(a):
     """``a^-1`` by Gauss-Jordan elimination with partial pivoting on ``[a | I]``, unrolled (n is
     static and small) and without dynamic indexing: the pivot row is selected and exchanged by
@@ -68,6 +99,8 @@ def _gj_inverse(a):
     than the arithmetic at these sizes). The eliminated leading column is dropped after each
     step, so the working matrix shrinks from (n, 2n) to (n, n)."""
     n = a.shape[-1]
+    if n > UNROLL_MAX:
+        return _gj_inverse_loop(a)
     dt = a.dtype
     rows = jnp.arange(n)
     eye = jnp.eye(n, dtype=dt)
@@ -101,12 +134,25 @@ def cholesky_inv(p):
     """Cholesky factor ``L`` (``p = L L^T``, L lower triangular) and ``L^-1`` of a symmetric
     positive definite ``p`` (n, n), in plain JAX: elimination without pivoting on ``[p | I]``
     (the row operations are ``L^-1``, so the result is ``[L^T | L^-1]``), unrolled over the
-    static n; differentiable by ordinary autodiff (no custom call in either direction)."""
+    static n (a ``fori_loop`` above ``UNROLL_MAX``); differentiable by ordinary autodiff (no
+    custom call in either direction)."""
     n = p.shape[-1]
     dt = p.dtype
     eye = jnp.eye(n, dtype=dt)
     rows = jnp.arange(n)
     m = jnp.concatenate([p, eye], axis=-1)
+    if n > UNROLL_MAX:  # in a loop (see UNROLL_MAX)
+        def step(j, m):
+            ej = (rows == j).astype(dt)
+            mj = jnp.sum(ej[:, None] * m, axis=0)
+            d = jnp.sqrt(jax.lax.dynamic_slice_in_dim(mj, j, 1)[0])
+            row = mj / d
+            colj = jax.lax.dynamic_slice_in_dim(m, j, 1, axis=1)[:, 0]
+            below = jnp.where(rows > j, colj, 0.0) / d
+            return m - below[:, None] * row[None, :] + ej[:, None] * (row - mj)[None, :]
+
+        m = jax.lax.fori_loop(0, n, step, m)
+        return jnp.triu(m[:, :n]).T, jnp.tril(m[:, n:])
     for j in range(n):
         d = jnp.sqrt(m[j, j])
         row = m[j] / d

@@ -88,3 +88,33 @@ def test_planeparallel_uses_no_lapack_call_but_eigh():
     assert fwd, "expected the eigh custom call in the lowered program"
     for name in fwd | rev:
         assert "syevd" in name, name
+
+
+@pytest.mark.parametrize("n", [33, 48])
+def test_inverse_and_cholesky_in_a_loop_above_unroll_max(n):
+    """Matrices larger than UNROLL_MAX take the fori_loop forms (compile time independent of
+    n): same inverse as NumPy with row exchanges needed, same Cholesky factors and gradient as
+    the unrolled form."""
+    import pmastro._linalg as L
+
+    assert n > L.UNROLL_MAX
+    rng = np.random.default_rng(n)
+    a = rng.normal(size=(n, n))
+    a[0, 0] = 0.0  # the first pivot needs a row exchange
+    x = np.asarray(L.inv(jnp.asarray(a)))
+    np.testing.assert_allclose(x @ a, np.eye(n), atol=RTOL * 1e3)
+    m = rng.normal(size=(n, n))
+    p = jnp.asarray(m @ m.T + n * np.eye(n))
+    lc, lc_inv = (np.asarray(v) for v in L.cholesky_inv(p))
+    np.testing.assert_allclose(lc, np.linalg.cholesky(np.asarray(p)), rtol=RTOL * 100,
+                               atol=RTOL * 100)
+    np.testing.assert_allclose(lc_inv @ lc, np.eye(n), atol=RTOL * 100)
+    loss = lambda q: jnp.sum(jnp.sin(L.cholesky_inv(q)[1]))
+    g_loop = np.asarray(jax.grad(loss)(p))
+    old = L.UNROLL_MAX
+    try:
+        L.UNROLL_MAX = 10 * n
+        g_unrolled = np.asarray(jax.grad(loss)(p))
+    finally:
+        L.UNROLL_MAX = old
+    np.testing.assert_allclose(g_loop, g_unrolled, rtol=RTOL * 100, atol=RTOL * 100)

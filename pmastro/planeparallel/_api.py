@@ -37,7 +37,7 @@ from ._solver import solve_column
 
 IMS_MOMENTS = 257  # moments chi_0..chi_256 for the exact phase series of non-polynomial phases
 
-__all__ = ["Layers", "Solution", "solve"]
+__all__ = ["Layers", "Solution", "solve", "solve_converged"]
 
 
 def _is_traced(x) -> bool:
@@ -327,6 +327,73 @@ def _solve_impl(layers, mu0, mu, dphi, alb, fbeam, fisot, fluor, *, nstr, n_mode
             S_top=f_up[1] / jnp.pi,
         )
     return Solution(**sol)
+
+
+CONVERGENCE_FLOOR = 1e-3  # values below this (in units of the source) are compared absolutely
+
+
+def _max_change(a: Solution, b: Solution, scale: float) -> float:
+    """Largest change between two solutions over the outputs users compare (TOA reflectance, BOA
+    diffuse radiance, fluxes, atmospheric-correction terms): relative where a value is at least
+    ``CONVERGENCE_FLOOR`` (radiances and fluxes in units of ``scale``, the source strength),
+    else absolute in those units divided by the floor (so both read as a relative change)."""
+    out = 0.0
+    for name, s in (("toa_up_reflectance", 1.0), ("boa_down_diffuse_I", scale),
+                    ("toa_up", scale), ("boa_diffuse_down", scale), ("boa_up", scale),
+                    ("path_reflectance", 1.0), ("T_mu0_total", 1.0), ("T_up", 1.0),
+                    ("S_bottom", 1.0), ("S_top", 1.0)):
+        x, y = getattr(a, name), getattr(b, name)
+        if x is None or y is None:
+            continue
+        x, y = np.asarray(x, float) / s, np.asarray(y, float) / s
+        d = np.abs(x - y) / np.maximum(np.abs(y), CONVERGENCE_FLOOR)
+        out = max(out, float(np.max(d)) if d.size else 0.0)
+    return out
+
+
+def solve_converged(layers: Layers, *, rtol: float = 1e-4, nstr_start: int = 32,
+                    nstr_max: int = 128, **kwargs) -> tuple[Solution, dict]:
+    """:func:`solve` with the stream count doubled from ``nstr_start`` until the outputs change
+    by at most ``rtol`` (relative; absolute, in units of the source, below 1e-3 of it) from the
+    previous count, or ``nstr_max`` is reached. Returns the solution at the last stream count
+    and ``{"nstr_tried": [...], "max_change": c, "rtol": rtol, "converged": bool}``.
+
+    Why: delta-M truncation leaves an error that falls slowly with nstr for strongly forward
+    phase functions (Henyey-Greenstein g = 0.95, ssa 0.9, tau 1, sun at the zenith: TOA
+    reflectance in the backscatter direction 80 % off at nstr 32, 18 % at 64, converged near
+    128), while Rayleigh and g <= 0.75 columns are converged to 1e-6 at 32. The change from
+    n to 2n over-estimates the error at n, so the returned (2n) solution is better than the
+    test says. Eager (the loop looks at values): not for ``jit`` / ``vmap``; for a batch, pick
+    nstr on a representative column with this and pass it to :func:`solve`.
+    """
+    for name, v, lo in (("nstr_start", nstr_start, 4), ("nstr_max", nstr_max, 4)):
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo or v % 2:
+            raise ValueError(f"{name}={v!r} is not allowed: must be an even integer >= {lo}.")
+    if isinstance(rtol, bool) or not isinstance(rtol, (int, float)) or not 0.0 < rtol < 1.0:
+        raise ValueError(f"rtol={rtol!r} is not allowed: a relative change in (0, 1).")
+    if "nstr" in kwargs:
+        raise TypeError("solve_converged chooses nstr itself: pass nstr_start / nstr_max.")
+    if layers.pmom is not None:  # given moments bound the streams (delta-M needs chi_nstr)
+        k = int(layers.pmom.shape[1]) - 1
+        nstr_max = min(nstr_max, k - k % 2)
+    nstr = min(nstr_start, nstr_max)
+    fbeam = float(np.asarray(kwargs.get("fbeam", 1.0)))
+    scale = fbeam if fbeam > 0 else max(float(np.asarray(kwargs.get("fisot", 0.0))),
+                                        float(np.asarray(kwargs.get("fluor", 0.0))), 1e-300)
+    tried, prev, change = [], None, float("inf")
+    while True:
+        sol = solve(layers, nstr=nstr, **kwargs)
+        tried.append(nstr)
+        if prev is not None:
+            change = _max_change(sol, prev, scale)
+            if change <= rtol:
+                break
+        if 2 * nstr > nstr_max:
+            break
+        prev, nstr = sol, 2 * nstr
+    info = {"nstr_tried": tried, "max_change": change, "rtol": float(rtol),
+            "converged": bool(change <= rtol)}
+    return sol, info
 
 
 def layers_from_components(layer_specs: Sequence[dict]) -> Layers:

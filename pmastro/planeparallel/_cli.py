@@ -1,4 +1,4 @@
-"""``pmastro planeparallel CASES.json -o OUT.json [--nstr N]``.
+"""``pmastro planeparallel CASES.json -o OUT.json [--nstr N|auto] [--rtol R] [--nstr-max N]``.
 
 CASES.json is a JSON list of cases in the schema of the DISORT references
 (tests/data/disort/cases.json): each case has ``inputs`` with ``layers`` (top first; ``dtau``,
@@ -6,6 +6,13 @@ CASES.json is a JSON list of cases in the schema of the DISORT references
 ``surface.albedo``, ``mu0``, ``view_mu``, ``view_dphi_deg`` and optionally ``fbeam``, ``fisot``,
 ``fluor``, ``phi0_deg``. OUT.json is the same list with ``outputs`` filled (arrays ``[dphi][mu]``;
 see README of the references for the meanings), written atomically.
+
+Streams: by default (``--nstr auto``) each case is solved at 32, 64, ... streams until the outputs
+change by at most ``--rtol`` (1e-4) from the previous count, up to ``--nstr-max`` (128):
+strongly forward-scattering aerosols need far more streams than Rayleigh or g <= 0.75 layers
+(see :func:`pmastro.planeparallel.solve_converged`). Each output case records ``nstr_used``
+and ``nstr_convergence``; a case that is not converged at ``--nstr-max`` is named on stderr.
+``--nstr N`` solves every case at N streams.
 
 Malformed input: a message naming the case (index and id) and the key, exit code 2.
 """
@@ -21,7 +28,7 @@ import jax
 import numpy as np
 
 from ..io import atomic_write
-from ._api import Layers, solve
+from ._api import Layers, solve, solve_converged
 
 _KINDS = ("rayleigh", "hg", "isotropic")
 
@@ -168,19 +175,34 @@ def outputs(sol, mu0: float, fbeam: float) -> dict:
     return out
 
 
-def run_cases(cases, nstr: int) -> list:
+def run_cases(cases, nstr="auto", *, rtol: float = 1e-4, nstr_max: int = 128,
+              warn=None) -> list:
+    """Solve every case; ``nstr`` an even int, or ``"auto"`` (doubling from 32 until the outputs
+    change by at most ``rtol``, up to ``nstr_max``). ``warn(msg)`` is told about cases that are
+    not converged at ``nstr_max``."""
     if not isinstance(cases, list):
         raise CaseError("CASES.json must hold a JSON list of cases")
     parsed = [parse_case(c, i) for i, c in enumerate(cases)]  # validate everything first
     results = []
     for i, (case, (lay, kw)) in enumerate(zip(cases, parsed, strict=True)):
+        where = f"case {i} (id {case.get('id', '?')!r})"
         try:
-            sol = solve(lay, nstr=nstr, **kw)
+            if nstr == "auto":
+                sol, info = solve_converged(lay, rtol=rtol, nstr_max=nstr_max, **kw)
+                used = info["nstr_tried"][-1]
+                if not info["converged"] and warn is not None:
+                    warn(f"{where}: not converged at nstr={used} (largest change from "
+                         f"nstr={used // 2}: {info['max_change']:.1e} > rtol={rtol:g}); "
+                         f"raise --nstr-max for a converged result")
+            else:
+                sol, info, used = solve(lay, nstr=nstr, **kw), None, nstr
         except ValueError as e:
-            raise CaseError(f"case {i} (id {case.get('id', '?')!r}): {e}") from None
+            raise CaseError(f"{where}: {e}") from None
         new = dict(case)
         new["outputs"] = outputs(sol, kw["mu0"], kw["fbeam"])
-        new["nstr_used"] = nstr
+        new["nstr_used"] = used
+        if info is not None:
+            new["nstr_convergence"] = info
         new["solver"] = "pmastro.planeparallel (discrete ordinates, delta-M + NT TMS/IMS)"
         results.append(new)
     return results
@@ -192,7 +214,15 @@ def main(argv: list[str] | None = None) -> int:
                                              "cases (DISORT reference schema).")
     ap.add_argument("cases", help="CASES.json: a JSON list of cases with 'inputs'")
     ap.add_argument("-o", "--output", required=True, help="OUT.json (written atomically)")
-    ap.add_argument("--nstr", type=int, default=32, help="streams (even, >= 4; default 32)")
+    ap.add_argument("--nstr", default="auto",
+                    help="streams: an even integer >= 4, or 'auto' (default): doubled from 32 "
+                         "per case until the outputs change by at most --rtol")
+    ap.add_argument("--rtol", type=float, default=1e-4,
+                    help="--nstr auto: largest relative change allowed between successive "
+                         "stream counts (default 1e-4; absolute, in units of the source, for "
+                         "values below 1e-3 of it)")
+    ap.add_argument("--nstr-max", type=int, default=128,
+                    help="--nstr auto: most streams tried (default 128)")
     args = ap.parse_args(argv)
     jax.config.update("jax_enable_x64", True)
     try:
@@ -204,12 +234,28 @@ def main(argv: list[str] | None = None) -> int:
     except json.JSONDecodeError as e:
         print(f"pmastro planeparallel: {args.cases} is not valid JSON: {e}", file=sys.stderr)
         return 2
-    if args.nstr < 4 or args.nstr % 2:
-        print(f"pmastro planeparallel: --nstr={args.nstr} is not allowed: must be an even "
-              f"integer >= 4", file=sys.stderr)
+    nstr = args.nstr
+    if nstr != "auto":
+        try:
+            nstr = int(nstr)
+        except ValueError:
+            nstr = None
+        if nstr is None or nstr < 4 or nstr % 2:
+            print(f"pmastro planeparallel: --nstr={args.nstr} is not allowed: must be an even "
+                  f"integer >= 4 or 'auto'", file=sys.stderr)
+            return 2
+    if not (math.isfinite(args.rtol) and 0.0 < args.rtol < 1.0):
+        print(f"pmastro planeparallel: --rtol={args.rtol} is not allowed: must lie in (0, 1)",
+              file=sys.stderr)
+        return 2
+    if args.nstr_max < 4 or args.nstr_max % 2:
+        print(f"pmastro planeparallel: --nstr-max={args.nstr_max} is not allowed: must be an "
+              f"even integer >= 4", file=sys.stderr)
         return 2
     try:
-        results = run_cases(cases, args.nstr)
+        results = run_cases(cases, nstr, rtol=args.rtol, nstr_max=args.nstr_max,
+                            warn=lambda m: print(f"pmastro planeparallel: warning: {m}",
+                                                 file=sys.stderr))
     except (CaseError, ValueError, TypeError) as e:
         print(f"pmastro planeparallel: {e}", file=sys.stderr)
         return 2

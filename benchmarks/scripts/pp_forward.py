@@ -1,0 +1,83 @@
+"""Convergence with the stream count for strongly forward-scattering aerosol layers, and what
+``pmastro planeparallel --nstr auto`` (the default) returns for them.
+
+    python benchmarks/scripts/pp_forward.py [--ref-nstr 256]
+
+One Henyey-Greenstein layer (g = 0.85 ... 0.98) in three geometries, the 6 x 3 view grid of the
+DISORT reference cases, black surface. For each fixed nstr and for the automatic choice it prints
+the largest difference of TOA reflectance and BOA diffuse radiance from the same solver at
+``--ref-nstr`` streams, in units of the issue-4 rule (1 = 1e-3 relative, or 1e-6 absolute below
+1e-3), and the streams the automatic choice used with its last measured change.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import time
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import numpy as np  # noqa: E402
+
+from pmastro.planeparallel._cli import run_cases  # noqa: E402
+
+ROOT = pathlib.Path(__file__).resolve().parents[2]
+
+
+def _cases():
+    with open(ROOT / "tests" / "data" / "disort" / "cases.json", encoding="utf-8") as fh:
+        base = [c for c in json.load(fh) if c["id"] == "c_hg_g0.75_ssa0.999_tau8_mu0_0.5"][0]
+    out = []
+    for g in (0.85, 0.9, 0.95, 0.98):
+        for ssa, tau, mu0 in ((0.999, 8.0, 0.5), (0.9, 1.0, 1.0), (0.9, 0.3, 0.3)):
+            c = json.loads(json.dumps(base))
+            c["id"] = f"g={g} ssa={ssa} tau={tau} mu0={mu0}"
+            lay = c["inputs"]["layers"][0]
+            lay.update(dtau=tau, ssa=ssa)
+            lay["components"][0]["g"] = g
+            c["inputs"]["mu0"] = mu0
+            c.pop("outputs", None)
+            out.append(c)
+    return out
+
+
+def _err(a, b):
+    e = 0.0
+    for key in ("toa_up_reflectance", "boa_down_diffuse_I"):
+        x, y = np.asarray(a["outputs"][key], float), np.asarray(b["outputs"][key], float)
+        big = np.abs(y) >= 1e-3
+        e = max(e, float(np.max(np.where(big, np.abs(x - y) / np.where(big, np.abs(y), 1.0)
+                                         / 1e-3, np.abs(x - y) / 1e-6))))
+    return e
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--ref-nstr", type=int, default=256)
+    ap.add_argument("--nstr", default="16,32,64,128")
+    a = ap.parse_args()
+    fixed = [int(x) for x in a.nstr.split(",")]
+    cases = _cases()
+    t0 = time.time()
+    ref = run_cases(cases, a.ref_nstr)
+    res = {n: run_cases(cases, n) for n in fixed}
+    auto = run_cases(cases, "auto")
+    print(f"# {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, {time.time() - t0:.0f} s; "
+          f"error against nstr {a.ref_nstr}, units of the 1e-3 rule")
+    print("| case | " + " | ".join(f"nstr {n}" for n in fixed)
+          + " | auto: nstr used | auto: last change | auto: error |")
+    print("| --- | " + " | ".join("---" for _ in fixed) + " | --- | --- | --- |")
+    for i, c in enumerate(cases):
+        cells = [f"{_err(res[n][i], ref[i]):.2g}" for n in fixed]
+        info = auto[i]["nstr_convergence"]
+        print(f"| {c['id']} | " + " | ".join(cells) + f" | {auto[i]['nstr_used']}"
+              f"{'' if info['converged'] else ' (cap)'} | {info['max_change']:.1e} | "
+              f"{_err(auto[i], ref[i]):.2g} |", flush=True)
+
+
+if __name__ == "__main__":
+    main()

@@ -35,6 +35,9 @@ Method (Stamnes & Swanson 1981; Stamnes & Conklin 1984; Stamnes et al. 1988, "DI
   the eigenvalue k ~ sqrt(3 (1 - w')) must stay resolvable by eigh, and gradients at w = 1 need
   it larger still (AD error ~ 2e-5 relative at 1e-8, 2e-4 at 1e-9). This biases results by
   ~1e-8 times the mean number of scatterings (~1e-5 at tau = 50, ssa = 1).
+  In float32, where 1 - 1e-8 rounds to 1 (k = 0: a singular system, NaN), the guard is 1e-5
+  (``SSA_GUARD_F32``): float32 results are within ~1e-3 of float64 (tests/planeparallel/
+  test_pp_float32.py).
 - Intensities at any user cosine by integrating the source function analytically over each
   layer; Nakajima & Tanaka (1988) TMS correction (exact single scattering with the untruncated
   phase function) and, in the aureole, their IMS correction, both as in DISORT 2.0.
@@ -52,6 +55,7 @@ from .._linalg import cholesky_inv, inv
 from ._math import assoc_legendre, double_gauss, legendre, xi_ims
 
 SSA_GUARD = 1e-8  # w' -> w' (1 - SSA_GUARD)
+SSA_GUARD_F32 = 1e-5  # the same in float32 (1 - 1e-8 rounds to 1 there: k = 0, singular)
 MU0_COINCIDENCE = 1e-5  # |mu0 k - 1| below this: move mu0 ...
 MU0_SHIFT = 2e-5  # ... by this relative amount, in that layer and mode only
 IMS_TINY = 1e-4  # DISORT's thresholds for applying the IMS correction
@@ -448,7 +452,8 @@ def solve_column(tau, ssa, pmom, phase_up, phase_dn, mu0, view_mu, dphi_rad, alb
     wf = ssa * f
     tau_s = (1.0 - wf) * tau
     omega_s = ssa * (1.0 - f) / (1.0 - wf)
-    omega_g = omega_s * (1.0 - SSA_GUARD)
+    guard = SSA_GUARD if jnp.finfo(dt).eps < 1e-10 else SSA_GUARD_F32
+    omega_g = omega_s * (1.0 - guard)
 
     ylm_q = assoc_legendre(mu_q, nstr, n_modes)  # (M, n_l, N)
     ylm_0 = assoc_legendre(mu0, nstr, n_modes)  # (M, n_l)

@@ -1,0 +1,65 @@
+"""The solver in float32 (in a subprocess with JAX_ENABLE_X64=0): finite everywhere and within
+float32's reach of float64 and DISORT.
+
+It used to return NaN in float32 for every conservative layer: the ssa guard 1 - 1e-8 rounds to
+1 there, so k = 0 and the delta block of the boundary system is singular. float32 now uses a
+guard of 1e-5 (``_solver.SSA_GUARD_F32``). Measured (2026-12-18): the 69 reference cases at
+nstr 32 within 1.1e-3 of DISORT at nstr 128 (the float64 solver: 1e-6; the rest is float32
+rounding, largest where TMS subtracts two close single-scattering terms); R + T = 1 within 5e-4
+for ssa = 1 at tau 50 (the guard's absorption) and 8e-5 at tau 1e-8; gradients within 3e-3 of
+float64 (largest for the ssa = 1 layer and g). The bounds below are about twice those.
+"""
+
+import json
+import os
+import pathlib
+import subprocess
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from _pp_common import DATA
+
+from pmastro.phase import HenyeyGreenstein
+from pmastro.planeparallel import Layers, solve
+
+HERE = pathlib.Path(__file__).resolve().parent
+
+
+@pytest.fixture(scope="module")
+def f32():
+    env = dict(os.environ, JAX_ENABLE_X64="0")
+    r = subprocess.run([sys.executable, str(HERE / "_float32_check.py"), str(DATA / "cases.json")],
+                       capture_output=True, text=True, timeout=900, env=env)
+    assert r.returncode == 0, r.stderr[-3000:]
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def test_float32_reference_cases_finite_and_close(f32):
+    assert f32["dtypes"] == ["float32"]
+    assert f32["nonfinite"] == []
+    assert f32["worst"] < 2.5e-3, f32["where"]
+
+
+def test_float32_hard_cases(f32):
+    assert len(f32["hard"]) == 6
+    for h in f32["hard"]:
+        assert h["finite"], h
+        assert h["energy"] < 1e-3, h
+
+
+@pytest.mark.skipif(not jax.config.jax_enable_x64, reason="compares with float64")
+def test_float32_gradients_match_float64(f32):
+    def loss(tau, ssa, g, alb):  # as in _float32_check.py
+        lay = Layers(tau, ssa, phase=HenyeyGreenstein(g))
+        s = solve(lay, mu0=0.5, view_mu=[0.2, 1.0], view_dphi_deg=[0.0], albedo=alb, nstr=16)
+        return jnp.sum(s.toa_up_reflectance) + s.boa_diffuse_down
+
+    args = (jnp.asarray([0.5, 2.0]), jnp.asarray([0.9, 1.0]), jnp.asarray(0.7),
+            jnp.asarray(0.3))
+    ref = jax.grad(loss, argnums=(0, 1, 2, 3))(*args)
+    assert f32["grad_finite"]
+    for got, want in zip(f32["grads"], ref, strict=True):
+        np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=7e-3)

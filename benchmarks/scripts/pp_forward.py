@@ -8,6 +8,11 @@ DISORT reference cases, black surface. For each fixed nstr and for the automatic
 the largest difference of TOA reflectance and BOA diffuse radiance from the same solver at
 ``--ref-nstr`` streams, in units of the issue-4 rule (1 = 1e-3 relative, or 1e-6 absolute below
 1e-3), and the streams the automatic choice used with its last measured change.
+
+``--backward``: instead, strongly backward-peaked layers (HG g = -0.75 ... -0.99, tau 2, ssa
+0.95, mu0 0.5, albedo 0.2, 6 view cosines from 0.02): error against nstr ``--ref-nstr`` and the
+smallest TOA reflectance / BOA radiance at each nstr (delta-M, as DISORT, takes f = chi_nstr,
+which is positive for even nstr also when g < 0).
 """
 
 from __future__ import annotations
@@ -55,11 +60,37 @@ def _err(a, b):
     return e
 
 
+def backward(ref_nstr, fixed):
+    from pmastro.planeparallel import layers_from_components, solve
+
+    kw = dict(mu0=0.5, view_mu=[0.02, 0.1, 0.3, 0.5, 0.7, 1.0], view_dphi_deg=[0.0, 90.0, 180.0],
+              albedo=0.2)
+    print(f"# {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; HG layer tau 2, ssa 0.95; "
+          f"error against nstr {ref_nstr} (units of the 1e-3 rule) / smallest value")
+    print("| g | " + " | ".join(f"nstr {n}" for n in fixed) + " |")
+    print("| --- | " + " | ".join("---" for _ in fixed) + " |")
+    for g in (-0.75, -0.9, -0.95, -0.99):
+        lay = layers_from_components([{"dtau": 2.0, "ssa": 0.95,
+                                       "components": [{"kind": "hg", "g": g, "w": 1.0}]}])
+        sols = {n: solve(lay, nstr=n, **kw) for n in fixed + [ref_nstr]}
+        as_case = {n: {"outputs": {k: np.asarray(getattr(s, k)) for k in (
+            "toa_up_reflectance", "boa_down_diffuse_I")}} for n, s in sols.items()}
+        cells = []
+        for n in fixed:
+            lo = min(float(np.min(v)) for v in as_case[n]["outputs"].values())
+            cells.append(f"{_err(as_case[n], as_case[ref_nstr]):.2g} / {lo:.2g}")
+        print(f"| {g} | " + " | ".join(cells) + " |", flush=True)
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--ref-nstr", type=int, default=256)
     ap.add_argument("--nstr", default="16,32,64,128")
+    ap.add_argument("--backward", action="store_true")
     a = ap.parse_args()
+    if a.backward:
+        backward(a.ref_nstr, [int(x) for x in a.nstr.split(",")])
+        return
     fixed = [int(x) for x in a.nstr.split(",")]
     cases = _cases()
     t0 = time.time()

@@ -238,6 +238,12 @@ def solve(layers: Layers, *, mu0, view_mu, view_dphi_deg, albedo=0.0, fbeam=1.0,
     Rayleigh/isotropic, 257 for other phase functions). ``corrections``: Nakajima-Tanaka TMS
     and IMS intensity corrections (on by default; they leave fluxes unchanged).
 
+    Limit: delta-M truncates a forward peak (f = chi_nstr, as DISORT). For strongly
+    backward-peaked phase functions (Henyey-Greenstein g <= -0.95) radiances converge slowly
+    with nstr and can come out negative (g = -0.99: up to 192 streams); fluxes are unaffected.
+    :func:`solve_converged` reports such cases as not converged
+    (benchmarks/RESULTS_planeparallel.md).
+
     Differentiable w.r.t. every array input (tau, ssa, phase parameters, albedo, mu0, view_mu,
     fluxes). At mu0 = 1 exactly, the derivative w.r.t. mu0 of azimuth-dependent radiances is
     infinite physically; it is returned as the one-sided finite part (sqrt(1 - mu0^2) has a

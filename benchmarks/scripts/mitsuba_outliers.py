@@ -57,7 +57,8 @@ def main():
     big = np.argwhere(pos & (np.abs(z) > 10))
     print(f"\n{len(big)} pixels with |z| > 10; their share of sum z^2: "
           f"{np.sum(z[tuple(big.T)] ** 2) / np.sum(z[pos] ** 2):.3f}")
-    print("| pixel | Mitsuba | its stderr | se/ref | ours | reference's numpy marcher | ours/numpy |")
+    print("| pixel | Mitsuba | its stderr | se/ref | ours | reference's numpy marcher "
+          "| ours/numpy |")
     print("|---|---|---|---|---|---|---|")
     orig = rm.camera_rays
     for r, c in big:

@@ -8,13 +8,23 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-jax.config.update("jax_enable_x64", False)
-
-from pmastro.phase import HenyeyGreenstein, Rayleigh  # noqa: E402
-from pmastro.planeparallel import Layers, layers_from_components, solve  # noqa: E402
+from pmastro.phase import HenyeyGreenstein, Rayleigh
+from pmastro.planeparallel import Layers, layers_from_components, solve
 
 KEYS = ("toa_up_reflectance", "boa_down_diffuse_I", "toa_up", "boa_diffuse_down", "T_up",
         "path_reflectance", "S_bottom", "T_mu0_total")
+
+
+def grad_loss(tau, ssa, g, alb):
+    """The scalar whose gradient is compared with float64 (test_pp_float32.py)."""
+    lay = Layers(tau, ssa, phase=HenyeyGreenstein(g))
+    s = solve(lay, mu0=0.5, view_mu=[0.2, 1.0], view_dphi_deg=[0.0], albedo=alb, nstr=16)
+    return jnp.sum(s.toa_up_reflectance) + s.boa_diffuse_down
+
+
+def grad_args():
+    return (jnp.asarray([0.5, 2.0]), jnp.asarray([0.9, 1.0]), jnp.asarray(0.7),
+            jnp.asarray(0.3))
 
 
 def main(path):
@@ -46,14 +56,7 @@ def main(path):
             r_t = (float(s.toa_up) + float(s.boa_direct_down) + float(s.boa_diffuse_down)) / 0.02
             hard.append({"tau": tau, "finite": bool(ok), "energy": abs(r_t - 1.0)})
 
-    def loss(tau, ssa, g, alb):
-        lay = Layers(tau, ssa, phase=HenyeyGreenstein(g))
-        s = solve(lay, mu0=0.5, view_mu=[0.2, 1.0], view_dphi_deg=[0.0], albedo=alb, nstr=16)
-        return jnp.sum(s.toa_up_reflectance) + s.boa_diffuse_down
-
-    args = (jnp.asarray([0.5, 2.0]), jnp.asarray([0.9, 1.0]), jnp.asarray(0.7),
-            jnp.asarray(0.3))
-    grads = jax.grad(loss, argnums=(0, 1, 2, 3))(*args)
+    grads = jax.grad(grad_loss, argnums=(0, 1, 2, 3))(*grad_args())
     grad_finite = all(bool(np.all(np.isfinite(np.asarray(g)))) for g in grads)
     print(json.dumps({"dtypes": sorted(dtypes), "worst": worst, "where": where,
                       "nonfinite": nonfinite, "hard": hard, "grad_finite": grad_finite,
@@ -61,4 +64,5 @@ def main(path):
 
 
 if __name__ == "__main__":
+    jax.config.update("jax_enable_x64", False)
     main(sys.argv[1])

@@ -17,13 +17,9 @@ import subprocess
 import sys
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 from _pp_common import DATA
-
-from pmastro.phase import HenyeyGreenstein
-from pmastro.planeparallel import Layers, solve
 
 HERE = pathlib.Path(__file__).resolve().parent
 
@@ -52,14 +48,9 @@ def test_float32_hard_cases(f32):
 
 @pytest.mark.skipif(not jax.config.jax_enable_x64, reason="compares with float64")
 def test_float32_gradients_match_float64(f32):
-    def loss(tau, ssa, g, alb):  # as in _float32_check.py
-        lay = Layers(tau, ssa, phase=HenyeyGreenstein(g))
-        s = solve(lay, mu0=0.5, view_mu=[0.2, 1.0], view_dphi_deg=[0.0], albedo=alb, nstr=16)
-        return jnp.sum(s.toa_up_reflectance) + s.boa_diffuse_down
+    from _float32_check import grad_args, grad_loss
 
-    args = (jnp.asarray([0.5, 2.0]), jnp.asarray([0.9, 1.0]), jnp.asarray(0.7),
-            jnp.asarray(0.3))
-    ref = jax.grad(loss, argnums=(0, 1, 2, 3))(*args)
+    ref = jax.grad(grad_loss, argnums=(0, 1, 2, 3))(*grad_args())
     assert f32["grad_finite"]
     for got, want in zip(f32["grads"], ref, strict=True):
         np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=7e-3)

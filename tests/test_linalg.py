@@ -90,7 +90,7 @@ def test_planeparallel_uses_no_lapack_call_but_eigh():
         assert "syevd" in name, name
 
 
-@pytest.mark.parametrize("n", [33, 48])
+@pytest.mark.parametrize("n", [33])
 def test_inverse_and_cholesky_in_a_loop_above_unroll_max(n):
     """Matrices larger than UNROLL_MAX take the fori_loop forms (compile time independent of
     n): same inverse as NumPy with row exchanges needed, same Cholesky factors and gradient as

@@ -191,9 +191,12 @@ def run_cases(cases, nstr="auto", *, rtol: float = 1e-4, nstr_max: int = 128,
                 sol, info = solve_converged(lay, rtol=rtol, nstr_max=nstr_max, **kw)
                 used = info["nstr_tried"][-1]
                 if not info["converged"] and warn is not None:
-                    warn(f"{where}: not converged at nstr={used} (largest change from "
-                         f"nstr={used // 2}: {info['max_change']:.1e} > rtol={rtol:g}); "
-                         f"raise --nstr-max for a converged result")
+                    tried = info["nstr_tried"]
+                    why = (f"largest change from nstr={tried[-2]}: {info['max_change']:.1e} > "
+                           f"rtol={rtol:g}" if len(tried) > 1 else
+                           "no second stream count to compare with")
+                    warn(f"{where}: not converged at nstr={used} ({why}); raise --nstr-max "
+                         f"for a converged result")
             else:
                 sol, info, used = solve(lay, nstr=nstr, **kw), None, nstr
         except ValueError as e:

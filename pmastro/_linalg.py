@@ -62,9 +62,10 @@ def sqrt_spd(p):
 
 
 # Matrices up to this size are eliminated by unrolled steps, larger ones in a loop. Measured
-# (one HG layer, nstr 128, n = 64): unrolled, 26 s to compile and 0.51 s per solve; in a loop 5 s
-# and 0.68 s. At 40 layers, nstr 64 (n = 32): 16 s / 1.0 s unrolled, 8 s / 1.4 s in a loop, so
-# n = 32 stays unrolled (batched work at 64 streams keeps its speed).
+# (benchmarks/scripts/pp_compile.py, 2026-12-18): one HG layer, nstr 128 (n = 64): unrolled,
+# 25 s to compile and 0.47 s per solve; in a loop 5 s and 0.65 s. At 40 layers, nstr 64
+# (n = 32): 17 s / 1.0 s unrolled, 8.5 s / 1.3 s in a loop, so n = 32 stays unrolled (batched
+# work at 64 streams keeps its speed).
 UNROLL_MAX = 32
 
 

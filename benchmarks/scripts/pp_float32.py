@@ -11,11 +11,9 @@ from __future__ import annotations
 
 import argparse
 import os
-import statistics
 import subprocess
 import sys
 import tempfile
-import time
 
 import numpy as np
 
@@ -24,30 +22,18 @@ def _worker(x64: bool, nstrs, out_dir):
     import jax
 
     jax.config.update("jax_enable_x64", x64)
-    import jax.numpy as jnp
 
-    from pmastro.planeparallel import Atmosphere, solve
+    from pmastro.bench.planeparallel import DPHI, VIEW_MU, _median_time, shared_inputs_40
+    from pmastro.planeparallel import solve
 
-    view_mu = jnp.array([0.1, 0.2, 0.4, 0.6, 0.8, 1.0])
-    dphi = jnp.array([0.0, 90.0, 180.0])
-    built = [Atmosphere().layers(float(w)) for w in np.linspace(400.0, 700.0, 8)]
-    xs = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *built)
-    mu0s = jnp.asarray((0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9))
-    alb = jnp.linspace(0.1, 0.4, 8)
+    xs, mu0s, alb = shared_inputs_40()
 
     def med(fn, reps=7):
-        jax.block_until_ready(fn(xs, mu0s, alb))
-        jax.block_until_ready(fn(xs, mu0s, alb))
-        ts = []
-        for _ in range(reps):
-            t = time.perf_counter()
-            jax.block_until_ready(fn(xs, mu0s, alb))
-            ts.append(time.perf_counter() - t)
-        return statistics.median(ts) / 64
+        return _median_time(fn, (xs, mu0s, alb), reps) / 64
 
     for n in nstrs:
         def f(lay, m, a, n=n):
-            return solve(lay, mu0=m, view_mu=view_mu, view_dphi_deg=dphi, albedo=a, nstr=n)
+            return solve(lay, mu0=m, view_mu=VIEW_MU, view_dphi_deg=DPHI, albedo=a, nstr=n)
 
         per = jax.vmap(f, in_axes=(None, 0, None))
         sv = jax.jit(jax.vmap(per, in_axes=(0, None, 0)))

@@ -12,7 +12,13 @@ the largest difference of TOA reflectance and BOA diffuse radiance from the same
 ``--backward``: instead, strongly backward-peaked layers (HG g = -0.75 ... -0.99, tau 2, ssa
 0.95, mu0 0.5, albedo 0.2, 6 view cosines from 0.02): error against nstr ``--ref-nstr`` and the
 smallest TOA reflectance / BOA radiance at each nstr (delta-M, as DISORT, takes f = chi_nstr,
-which is positive for even nstr also when g < 0).
+which is positive for even nstr also when g < 0), and the TOA upward flux.
+
+``--reference-cases``: the 69 DISORT reference cases through ``--nstr auto``: streams used and
+the largest difference from DISORT at nstr 128 (units of the rule), with the wall time.
+
+``--coincidence``: the g = 0.85, tau = 0.3, mu0 = 0.3 case of the table at nstr 128 against
+``--ref-nstr``, with and without the beam-eigenvalue coincidence shift of ``_solver.py``.
 """
 
 from __future__ import annotations
@@ -67,8 +73,9 @@ def backward(ref_nstr, fixed):
               albedo=0.2)
     print(f"# {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; HG layer tau 2, ssa 0.95; "
           f"error against nstr {ref_nstr} (units of the 1e-3 rule) / smallest value")
-    print("| g | " + " | ".join(f"nstr {n}" for n in fixed) + " |")
-    print("| --- | " + " | ".join("---" for _ in fixed) + " |")
+    print("| g | " + " | ".join(f"nstr {n}" for n in fixed) + " | TOA up flux at nstr "
+          + " / ".join(str(n) for n in fixed) + " |")
+    print("| --- | " + " | ".join("---" for _ in fixed) + " | --- |")
     for g in (-0.75, -0.9, -0.95, -0.99):
         lay = layers_from_components([{"dtau": 2.0, "ssa": 0.95,
                                        "components": [{"kind": "hg", "g": g, "w": 1.0}]}])
@@ -79,7 +86,48 @@ def backward(ref_nstr, fixed):
         for n in fixed:
             lo = min(float(np.min(v)) for v in as_case[n]["outputs"].values())
             cells.append(f"{_err(as_case[n], as_case[ref_nstr]):.2g} / {lo:.2g}")
-        print(f"| {g} | " + " | ".join(cells) + " |", flush=True)
+        flux = " / ".join(f"{float(sols[n].toa_up):.5f}" for n in fixed)
+        print(f"| {g} | " + " | ".join(cells) + f" | {flux} |", flush=True)
+
+
+def reference_cases():
+    with open(ROOT / "tests" / "data" / "disort" / "cases.json", encoding="utf-8") as fh:
+        cases = json.load(fh)
+    t0 = time.time()
+    got = run_cases(cases, "auto")
+    used = {}
+    for c in got:
+        used[c["nstr_used"]] = used.get(c["nstr_used"], 0) + 1
+    worst = max(_err(g, c) for g, c in zip(got, cases, strict=True))
+    change = max(g["nstr_convergence"]["max_change"] for g in got)
+    print(f"# {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}: {len(cases)} reference "
+          f"cases, --nstr auto, {time.time() - t0:.0f} s; streams used {used}; largest "
+          f"change at the last doubling {change:.2g} (relative); largest difference from "
+          f"DISORT at nstr 128: {worst:.2g} (units of the 1e-3 rule)")
+
+
+def coincidence(ref_nstr):
+    import pmastro.planeparallel._solver as solver
+    from pmastro.planeparallel import layers_from_components, solve
+
+    lay = layers_from_components([{"dtau": 0.3, "ssa": 0.9,
+                                   "components": [{"kind": "hg", "g": 0.85, "w": 1.0}]}])
+    kw = dict(mu0=0.3, view_mu=[0.1, 0.2, 0.4, 0.6, 0.8, 1.0],
+              view_dphi_deg=[0.0, 90.0, 180.0], albedo=0.0)
+    keep = solver.MU0_COINCIDENCE
+    try:
+        for label, thr in (("with the shift", keep), ("without (threshold 1e-13)", 1e-13)):
+            solver.MU0_COINCIDENCE = thr
+            jax.clear_caches()
+            a = {"outputs": {k: np.asarray(getattr(solve(lay, nstr=128, **kw), k))
+                             for k in ("toa_up_reflectance", "boa_down_diffuse_I")}}
+            b = {"outputs": {k: np.asarray(getattr(solve(lay, nstr=ref_nstr, **kw), k))
+                             for k in ("toa_up_reflectance", "boa_down_diffuse_I")}}
+            print(f"g=0.85 tau=0.3 mu0=0.3, nstr 128 vs {ref_nstr}, {label}: "
+                  f"{_err(a, b):.2g} (units of the 1e-3 rule)", flush=True)
+    finally:
+        solver.MU0_COINCIDENCE = keep
+        jax.clear_caches()
 
 
 def main():
@@ -87,7 +135,15 @@ def main():
     ap.add_argument("--ref-nstr", type=int, default=256)
     ap.add_argument("--nstr", default="16,32,64,128")
     ap.add_argument("--backward", action="store_true")
+    ap.add_argument("--reference-cases", action="store_true")
+    ap.add_argument("--coincidence", action="store_true")
     a = ap.parse_args()
+    if a.reference_cases:
+        reference_cases()
+        return
+    if a.coincidence:
+        coincidence(a.ref_nstr)
+        return
     if a.backward:
         backward(a.ref_nstr, [int(x) for x in a.nstr.split(",")])
         return

@@ -31,20 +31,17 @@ import subprocess
 import time
 
 import jax
+import jax.numpy as jnp
+import numpy as np
 
-jax.config.update("jax_enable_x64", True)
-
-import jax.numpy as jnp  # noqa: E402
-import numpy as np  # noqa: E402
-
-from pmastro.phase import Rayleigh  # noqa: E402
-from pmastro.planeparallel import Atmosphere, Layers, layers_from_components, solve  # noqa: E402
+from pmastro.phase import Rayleigh
+from pmastro.planeparallel import Atmosphere, Layers, layers_from_components, solve
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 REF = ROOT / "tests" / "data" / "disort"
 SHARED_TIMING = ROOT.parent / "shared" / "reference" / "disort" / "timing.json"
-VIEW_MU = jnp.array([0.1, 0.2, 0.4, 0.6, 0.8, 1.0])
-DPHI = jnp.array([0.0, 90.0, 180.0])
+VIEW_MU = np.array([0.1, 0.2, 0.4, 0.6, 0.8, 1.0])  # NumPy: importing sets no JAX dtype
+DPHI = np.array([0.0, 90.0, 180.0])
 SUBSET = ["a_rayleigh_tau0.25_mu0_0.6_A0.25", "a_rayleigh_tau1_mu0_0.2_A0.8",
           "b_isotropic_ssa0.9_tau10_mu0_0.5", "b_isotropic_ssa1_tau1_mu0_1",
           "c_hg_g0.75_ssa0.999_tau8_mu0_1", "c_hg_g0.75_ssa0.9_tau1_mu0_0.5",
@@ -281,6 +278,7 @@ def main(argv: list[str] | None = None) -> int:
                     help="shared-geometry rows, 40 layers; '' for none")
     ap.add_argument("--write", help="append the tables as Markdown to this file")
     args = ap.parse_args(argv)
+    jax.config.update("jax_enable_x64", True)  # the solver is validated in float64
     ints = lambda s: [int(x) for x in s.split(",") if x]
     stamp = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
     print(f"# pmastro.planeparallel benchmark, {stamp}\n# {machine()}", flush=True)

@@ -240,7 +240,8 @@ def solve(layers: Layers, *, mu0, view_mu, view_dphi_deg, albedo=0.0, fbeam=1.0,
 
     Limit: delta-M truncates a forward peak (f = chi_nstr, as DISORT). For strongly
     backward-peaked phase functions (Henyey-Greenstein g <= -0.95) radiances converge slowly
-    with nstr and can come out negative (g = -0.99: up to 192 streams); fluxes are unaffected.
+    with nstr and can come out negative (g = -0.99: at every count up to 128 tried); fluxes
+    are unaffected.
     :func:`solve_converged` reports such cases as not converged
     (benchmarks/RESULTS_planeparallel.md).
 
@@ -366,8 +367,9 @@ def solve_converged(layers: Layers, *, rtol: float = 1e-4, nstr_start: int = 32,
 
     Why: delta-M truncation leaves an error that falls slowly with nstr for strongly forward
     phase functions (Henyey-Greenstein g = 0.95, ssa 0.9, tau 1, sun at the zenith: TOA
-    reflectance in the backscatter direction 80 % off at nstr 32, 18 % at 64, converged near
-    128), while Rayleigh and g <= 0.75 columns are converged to 1e-6 at 32. The change from
+    reflectance 80 % off at nstr 32, 18 % at 64, 0.4 % at 128, against nstr 256), while the
+    Rayleigh and g <= 0.75 reference cases change by at most ~2e-5 from 32 to 64 streams
+    (benchmarks/scripts/pp_forward.py). The change from
     n to 2n over-estimates the error at n, so the returned (2n) solution is better than the
     test says. Eager (the loop looks at values): not for ``jit`` / ``vmap``; for a batch, pick
     nstr on a representative column with this and pass it to :func:`solve`.

@@ -18,14 +18,25 @@ The rule, in four steps (each measured in ``benchmarks/RESULTS_report.md``):
    each setting, d_k = ||I - I(setting k one rung up)|| / ||I(...)||, inflated by 1 / (1 - r_k)
    (r_k the ratio of that setting's successive differences, clipped to [0.25, 0.75]; 0.5 until
    two exist); stop when sum_k d_k / (1 - r_k) <= ``safety x tolerance`` (``SAFETY`` = 0.5),
-   else raise the setting with the largest error removed per pilot second. (Setting each knob
-   alone from a cheap start fails: errors of different settings cancel, e.g. footprint against
-   quadrature error near a point light.) Monte Carlo methods: the per-pixel variance from
-   independent pilot passes gives spp = MC_MARGIN sum var / (safety tol ||I||)^2 (MC_MARGIN = 4:
-   heavy-tailed estimators, e.g. next-event estimation near a star, hide variance from a pilot).
+   else raise the setting with the largest error removed per predicted full-render second
+   (prepare included: a finer light cache costs its whole volume once, whatever the pixels).
+   (Setting each knob alone from a cheap start fails: errors of different settings cancel,
+   e.g. footprint against quadrature error near a point light.) Monte Carlo methods: the
+   per-pixel variance from independent pilot passes gives
+   spp = MC_MARGIN sum var / (safety tol ||I||)^2 (MC_MARGIN = 4: heavy-tailed estimators,
+   e.g. next-event estimation near a star, hide variance from a pilot).
 4. **Cost**: pilot seconds per pixel (compilation excluded, timed on compiled programs) x
    pixels, plus the once-per-render ``prepare`` seconds; the cheapest candidate predicted to
    meet the tolerance wins. If none does, a :class:`ToleranceError` names the best prediction.
+   ``prepare`` outputs (light caches, radiosity solutions) are kept by what they depend on, so
+   rungs that change only the camera-ray settings reuse them, and the chosen one is handed to
+   the render (``Choice.prepared``) instead of being built again.
+
+Nodes: in a medium with closed-form optical depth and one point light inside, equiangular
+nodes (the 1/r^2 of rays passing near the star); in a grid, uniform ones, because the camera
+optical depth is integrated over the same nodes and equiangular nodes leave the rim of a
+nebula sparse (measured on nebula-shell: the pilot's differences between 16, 32, 64, 128
+equiangular nodes were 1.1, 0.18, 0.4 -- no convergence -- where uniform nodes converge).
 
 ``render_auto`` renders with the choice and returns it (method, settings, predicted error,
 pilot seconds, the candidates' predictions) for the output metadata.
@@ -48,6 +59,7 @@ from .render import focus_of, pixel_radiance, render
 from .transmittance import GaussLegendre, RayMarching
 
 SAFETY = 0.5
+TRACE = False  # print the greedy ascent (diagnostics)
 MC_MARGIN = 4.0
 
 
@@ -66,6 +78,7 @@ class Choice:
     pilot_seconds: float
     reason: str
     candidates: list = field(default_factory=list)
+    prepared: object = field(default=None, repr=False)  # the pilot's integrator.prepare output
 
     def metadata(self) -> dict:
         return {"auto.method": self.method,
@@ -105,8 +118,9 @@ class _Pilot:
         self._memo = {}
 
     def prepare(self, integrator):
-        """(prepared, seconds to run prepare once, excluding compilation)."""
-        k = repr(integrator)
+        """(prepared, seconds to run prepare once, excluding compilation); kept per
+        :func:`_prepare_key`, so rungs that change only the camera-ray settings reuse it."""
+        k = _prepare_key(integrator)
         if k not in self._prep:
             f = eqx.filter_jit(lambda i, s: i.prepare(s))
             t0 = time.perf_counter()
@@ -171,6 +185,14 @@ class _Pilot:
         self.last_full_s = (t2 - t1) * self.camera.height * self.camera.width / len(rows)
         self._memo[memo] = (out, t2 - t1)
         return out, t2 - t1
+
+
+def _prepare_key(integrator):
+    """What ``integrator.prepare`` depends on: for deterministic single scattering only the
+    light cache and its shadow estimator (not the camera-ray nodes), else the whole repr."""
+    if isinstance(integrator, SingleScattering):
+        return ("single-scattering", integrator.light_cache, repr(integrator.shadow))
+    return repr(integrator)
 
 
 def _pilot_sample(preview, m, seed=0):
@@ -269,7 +291,9 @@ def _families(scene, camera, orders, tol, probe):
                                            s["spp"]), reason=why + "; atmosphere: adaptive "
                                 "nodes, Gauss-Legendre shadow rays"))
         else:
-            sampling = "equiangular" if _single_point_light_inside(scene) else "uniform"
+            # equiangular nodes only where the camera optical depth is closed form (docstring)
+            sampling = "equiangular" if (_single_point_light_inside(scene)
+                                         and m.has_exact_optical_depth) else "uniform"
             dims = {"steps": steps, "spp": spps}
             if probe["focus"]:
                 dims["focus_spp"] = [16, 64, 256, 1024, 4096, 16384, 65536]
@@ -375,25 +399,28 @@ def _probe(scene, camera):
 def _ladder_det(pilot, fam, tol, rows, cols, w, budget=float("inf")):
     """Greedy ascent over the settings' ladders on the pilot pixels; returns (settings,
     predicted error, predicted seconds), or (None, error estimate, inf) when a ladder ends
-    first or the predicted time passes ``budget`` (the ascent only gets dearer)."""
+    first or the predicted time passes ``budget`` (the ascent only gets dearer). Times are
+    predicted full-render seconds (prepare + every pixel), so a setting that refines the light
+    cache is charged its whole volume, not a per-pixel cost."""
     target = SAFETY * tol
     lad = fam.dims
     cache = {}
 
     def run(levels):
+        """(pilot image, predicted full-render seconds: prepare + every pixel)."""
         key = tuple(levels[k] for k in lad)
         if key not in cache:
             st = {k: v[levels[k]] for k, v in lad.items()}
             integ, spp = fam.make(st)
-            cache[key] = pilot.pixels(integ, spp, rows, cols, focus_spp=st.get("focus_spp"))
+            img, _ = pilot.pixels(integ, spp, rows, cols, focus_spp=st.get("focus_spp"))
+            cache[key] = (img, pilot.prepare(integ)[1] + pilot.last_full_s)
         return cache[key]
 
     levels = dict.fromkeys(lad, 0)
     last = dict.fromkeys(lad)
     while True:
         base, t_base = run(levels)
-        integ, spp = fam.make({k: v[levels[k]] for k, v in lad.items()})
-        if pilot.prepare(integ)[1] + pilot.last_full_s > budget:
+        if t_base > budget:
             return None, float("inf"), float("inf")
         est = {}
         for k, v in lad.items():
@@ -405,20 +432,21 @@ def _ladder_det(pilot, fam, tol, rows, cols, w, budget=float("inf")):
             d = _rel_l2(base, img, w)
             r = 0.5 if last[k] is None else float(np.clip(d / max(last[k], 1e-300), 0.25, 0.75))
             est[k] = (d, d / (1.0 - r), max(t_up - t_base, 1e-9))
-        if len(est) < len(lad):  # a ladder is exhausted: its remaining error is unknown
-            total = sum(e[1] for e in est.values())
-            return None, total, float("inf")
         total = sum(e[1] for e in est.values())
+        if len(est) < len(lad):  # a ladder is exhausted: its remaining error is unknown
+            return None, total, float("inf")
         if total <= target:
             break
+        # the rung that removes the most predicted error per predicted full-render second
         k = max(est, key=lambda k: est[k][1] / est[k][2])
+        if TRACE:
+            print(f"auto: {fam.name} {dict((q, lad[q][levels[q]]) for q in lad)} "
+                  f"{t_base:.3g} s; " + ", ".join(f"{q}: {e[1]:.2g} (+{e[2]:.2g} s)"
+                                                  for q, e in est.items()) + f" -> {k}")
         last[k] = est[k][0]
         levels[k] += 1
     chosen = {k: v[levels[k]] for k, v in lad.items()}
-    integ, spp = fam.make(chosen)
-    _, prep_s = pilot.prepare(integ)
-    pilot.pixels(integ, spp, rows, cols, focus_spp=chosen.get("focus_spp"))
-    return chosen, total, prep_s + pilot.last_full_s
+    return chosen, total, t_base
 
 
 def _ladder_mc(pilot, fam, tol, rows, cols, w, passes=8):
@@ -486,8 +514,10 @@ def choose(scene, camera, tolerance, *, orders="all", pilot_pixels: int = 64, ke
                         f"{c['predicted_seconds']:.3g} s" for c in cands))
     fam, settings, err, secs = best
     integ, spp = fam.make(settings)
+    prepared = pilot.prepare(integ)[0] if fam.deterministic else None
     return Choice(fam.name, dict(settings), integ, spp, err, secs, pilot.run_s, fam.reason,
-                  cands + [{"pilot_wall_s": wall, "pilot_compile_s": pilot.compile_s}])
+                  cands + [{"pilot_wall_s": wall, "pilot_compile_s": pilot.compile_s}],
+                  prepared)
 
 
 def render_auto(scene, camera, tolerance, *, orders="all", key=None, **kw):
@@ -495,7 +525,7 @@ def render_auto(scene, camera, tolerance, *, orders="all", key=None, **kw):
     choice = choose(scene, camera, tolerance, orders=orders, key=key)
     key = jax.random.key(0) if key is None else key
     img = render(scene, camera, choice.integrator, spp=choice.spp, key=key, focus="lights",
-                 focus_spp=choice.settings.get("focus_spp"), **kw)
+                 focus_spp=choice.settings.get("focus_spp"), prepared=choice.prepared, **kw)
     return img, choice
 
 

@@ -160,7 +160,7 @@ def _prepare(integrator, scene):
 def render(scene, camera, integrator, *, spp: int = 1, key=None, rows_per_batch: int | None = None,
            passes: int = 1, progress: bool = False, pixel_batch: int | None = None, devices=None,
            checkpoint=None, fingerprint: str = "", focus=None,
-           focus_spp: int | None = None) -> np.ndarray:
+           focus_spp: int | None = None, prepared=None) -> np.ndarray:
     """Render to a float NumPy image ``[height, width, n_wl]``.
 
     Rows are rendered in batches (bounded memory; ``pixel_batch`` pixels are vmapped at once,
@@ -185,6 +185,10 @@ def render(scene, camera, integrator, *, spp: int = 1, key=None, rows_per_batch:
     "lights" = the first point light seen by the camera, whose pixels hold a 1/r singularity).
     ``focus_spp`` (an even square): those pixels (at most 4 x 4) are rendered again with that
     many graded sub-pixel rays, so the rest of the image need not pay for them.
+
+    ``prepared``: the output of ``integrator.prepare(scene)`` when the caller already has it
+    (``auto.choose`` builds the light cache of its choice while piloting); by default it is
+    computed here.
     """
     if not isinstance(spp, (int, np.integer)) or spp < 1:
         raise ValueError(f"spp={spp!r} must be an integer >= 1.")
@@ -199,7 +203,8 @@ def render(scene, camera, integrator, *, spp: int = 1, key=None, rows_per_batch:
         focus = focus_of(scene, camera)
     if focus is not None:
         focus = jnp.asarray(np.asarray(focus, float).reshape(2), camera.origin.dtype)
-    prepared = _prepare(integrator, scene)
+    if prepared is None:
+        prepared = _prepare(integrator, scene)
     H = camera.height
     if rows_per_batch is None:
         rows_per_batch = max(1, min(H, 2048 // max(1, camera.width)))

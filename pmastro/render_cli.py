@@ -103,7 +103,7 @@ def main(argv=None) -> int:
 
     old = signal.signal(signal.SIGTERM, _term)
     t0 = time.perf_counter()
-    focus = focus_spp = None
+    focus = focus_spp = prepared = None
     job.auto = None
     try:
         if job.method == "auto":
@@ -116,12 +116,13 @@ def main(argv=None) -> int:
                 return 2
             job.integrator, job.spp = job.auto.integrator, job.auto.spp
             focus, focus_spp = "lights", job.auto.settings.get("focus_spp")
+            prepared = job.auto.prepared  # e.g. the light cache built while piloting
             print(f"auto: {job.auto.method} {job.auto.settings} (predicted rel L2 "
                   f"{job.auto.predicted_error:.2g}, {job.auto.reason})", flush=True)
         img = render(job.scene, job.camera, job.integrator, spp=job.spp,
                      key=jax.random.key(job.seed), passes=job.passes,
                      progress=not a.no_progress, devices=devices, checkpoint=a.checkpoint,
-                     fingerprint=fp, focus=focus, focus_spp=focus_spp)
+                     fingerprint=fp, focus=focus, focus_spp=focus_spp, prepared=prepared)
     except KeyboardInterrupt:
         msg = (f"; completed passes are in {a.checkpoint}, continue with --resume"
                if a.checkpoint else "")

@@ -162,3 +162,59 @@ def test_auto_refuses_a_scene_without_medium():
     cam = Perspective([0, 0, 4.0], [0, 0, 0.0], [0, 1, 0], 30.0, 4, 4)
     with pytest.raises(auto.ToleranceError, match="no medium"):
         auto.choose(Scene((), PointLight([0, 0, 0.0], 1.0)), cam, 1e-2)
+
+
+# ---------------------------------------------------------------------------------------------
+# grid media: uniform nodes, the light cache built once, charged as a whole-volume cost
+
+
+def _shell_grid(n=8):
+    # a small shell of the nebula-shell's kind: empty cavity round the star, dense rim
+    r = np.linalg.norm(np.stack(np.meshgrid(*[(np.arange(24) + 0.5) / 12 - 1] * 3,
+                                            indexing="ij"), -1), axis=-1)
+    dens = np.exp(-0.5 * ((r - 0.6) / 0.12) ** 2)
+    scene = Scene(media.Grid(dens, BOX, sigma_t=6.0, albedo=0.8,
+                             phase=phase.HenyeyGreenstein(0.5)), PointLight([0, 0, 0.0], 10.0))
+    return scene, Perspective([0, 0, 4.0], [0, 0, 0.0], [0, 1, 0], 30.0, n, n)
+
+
+def test_prepare_key_ignores_the_camera_ray_nodes():
+    a = SingleScattering(16, light_cache=16)
+    assert auto._prepare_key(a) == auto._prepare_key(SingleScattering(64, light_cache=16))
+    assert auto._prepare_key(a) != auto._prepare_key(SingleScattering(16, light_cache=24))
+
+
+def test_render_reuses_a_given_prepare_output_exactly():
+    scene, cam = _shell_grid(6)
+    integ = SingleScattering(24, light_cache=16)
+    prepared = integ.prepare(scene)
+    a = render(scene, cam, integ, spp=4)
+    b = render(scene, cam, integ, spp=4, prepared=prepared)
+    np.testing.assert_array_equal(a, b)
+    # and it is used: a different cache gives a different image
+    c = render(scene, cam, integ, spp=4, prepared=SingleScattering(light_cache=32).prepare(scene))
+    assert np.max(np.abs(c - a)) > 0
+
+
+def test_auto_uses_uniform_nodes_in_a_grid_and_equiangular_in_closed_form_media():
+    # equiangular nodes crowd at the star; a grid's camera optical depth is integrated over
+    # the same nodes, so they are only right where it is closed form
+    probe = {"albedo_max": 0.8, "tau_max": 3.0, "focus": True}
+    for scene, want in ((_shell_grid()[0], "uniform"), (_homog()[0], "equiangular")):
+        (fam,) = auto._families(scene, None, 1, 1e-2, probe)
+        integ, _ = fam.make({k: v[0] for k, v in fam.dims.items()})
+        assert integ.sampling == want
+
+
+@pytest.mark.parametrize("tol", [1e-1, pytest.param(1e-2, marks=pytest.mark.slow)])
+def test_auto_meets_tolerance_in_a_grid_medium(tol):
+    # reference: uniform nodes, light cache and sub-pixel counts all off auto's ladders
+    from pmastro.transmittance import RayMarching
+
+    scene, cam = _shell_grid(8)
+    ref = render(scene, cam, SingleScattering(768, light_cache=80, shadow=RayMarching(160)),
+                 spp=10 * 10)
+    img, ch = auto.render_auto(scene, cam, tol, orders=1)
+    err = np.linalg.norm(img - ref) / np.linalg.norm(ref)
+    assert err <= tol, (err, ch.settings)
+    assert ch.prepared is not None        # the pilot's light cache, reused by the render

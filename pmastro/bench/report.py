@@ -6,8 +6,8 @@ camera is exactly the 4 x 4 box average of a 128 x 128 reference's pixels, so th
 references are compared after 4 x 4 binning):
 
 - ``homog-single``: the Mitsuba homogeneous cube (sigma_t 2, albedo 0.8, isotropic, star at the
-  centre), single scattering. Reference: our closed-form single scattering (equiangular, 1024
-  nodes, 32 x 32 sub-pixel rays), checked against the independent 1-D quadrature
+  centre), single scattering. Reference: our closed-form single scattering (equiangular, 1536
+  nodes, 40 x 40 sub-pixel rays), checked against the independent 1-D quadrature
   ``analytic_homog_single.npy`` (shared/reference/mitsuba).
 - ``homog-multi``: same cube, all orders. Reference: path tracing, 4096 spp (its noise is
   removed in quadrature and printed), cross-checked with Mitsuba's ``ref_homog_multi``.
@@ -18,8 +18,10 @@ references are compared after 4 x 4 binning):
 - ``slab``: DISORT case c_hg_g0.75_ssa0.9_tau1_mu0_0.5 (plane-parallel, HG 0.75, tau 1),
   the 18 top-of-atmosphere radiances. Reference: DISORT (pydisort, nstr 128).
 - ``sky``: the noon sky dome (models/atmospheres/noon.toml at 450, 550, 650 nm), single
-  scattering, 32 x 32 fisheye. Reference: our deterministic single scattering at 1024
-  adaptive nodes and 32 Gauss-Legendre shadow nodes, 6 x 6 sub-pixel rays.
+  scattering, 32 x 32 fisheye. Reference: our deterministic single scattering at 1280
+  adaptive nodes and 40 Gauss-Legendre shadow nodes, 18 x 18 sub-pixel rays.
+  (The deterministic references' node and ray counts are off the ladders of ``pmastro.auto``:
+  a choice on a reference's own nodes would share its quadrature error and look exact.)
 
 Transmittance rows: the camera rays' transmittance (pixel-centre rays) by ray marching and by
 delta, ratio and residual ratio tracking, against closed forms or a 16384-step march.
@@ -121,23 +123,25 @@ def _cached(name, fn):
 
 
 def _homog_single_reference(cam):
-    """Closed-form single scattering, 1024 equiangular nodes; 32 x 32 sub-pixel rays graded
-    toward the star's image (a 1/r singularity), and 128 x 128 in the 4 x 4 pixels about it,
-    where even graded rules converge slowest."""
+    """Closed-form single scattering, 1536 equiangular nodes; 40 x 40 sub-pixel rays graded
+    toward the star's image (a 1/r singularity), and 160 x 160 in the 4 x 4 pixels about it,
+    where even graded rules converge slowest. (Node and ray counts off the ladders of
+    ``pmastro.auto``: a choice on the same nodes would share the reference's quadrature error
+    and look exact.)"""
     import jax.numpy as jnp
 
     from ..integrators import SingleScattering
     from ..render import focus_of, pixel_radiance, render
 
     scene = homog_scene()
-    integ = SingleScattering(1024, sampling="equiangular")
-    img = render(scene, cam, integ, spp=32 * 32, focus="lights")
+    integ = SingleScattering(1536, sampling="equiangular")
+    img = render(scene, cam, integ, spp=40 * 40, focus="lights")
     fc = focus_of(scene, cam)
     r0, c0 = int(round(fc[1])) - 2, int(round(fc[0])) - 2
     rr, cc = (x.ravel() for x in np.meshgrid(np.arange(r0, r0 + 4), np.arange(c0, c0 + 4),
                                              indexing="ij"))
     f = jax.jit(lambda r, c: pixel_radiance(scene, cam, integ, None, r, c, jax.random.key(0),
-                                            128 * 128, jnp.asarray(fc)))
+                                            160 * 160, jnp.asarray(fc)))
     for r, c in zip(rr, cc, strict=True):
         img[r, c] = np.asarray(f(r, c))
     return {"mean": img}
@@ -153,6 +157,29 @@ def _pt_reference(scene, cam, spp, passes, seed):
             "spp": np.array(spp * passes)}
 
 
+BOUND = "its own error, estimated (first order in the sub-pixel rays per side)"
+
+
+def _vs_previous(name, img, n_old, n_new):
+    """The deterministic references' node and ray counts are off the ladders of
+    ``pmastro.auto`` (a choice on the reference's own nodes shares its quadrature error); the
+    difference D from the earlier, on-ladder reference kept in benchmarks/refs/ (n_old x n_old
+    sub-pixel rays, now n_new x n_new) gives the new one's error, D n_old / (n_new - n_old),
+    if it falls only as 1/n (pixels cut by an edge, e.g. the fisheye's rim: the conservative
+    case). A tolerance below it cannot be checked against this reference."""
+    p = ROOT / "benchmarks" / "refs" / f"{name}.npz"
+    if not p.exists():
+        return {}
+    with np.load(p) as z:
+        d = rel_l2(z["mean"], img)
+    return {"vs the previous on-ladder reference": d, BOUND: d * n_old / (n_new - n_old)}
+
+
+def ref_uncertainty(ref):
+    """What a reference cannot resolve: its Monte Carlo noise or its estimated own error."""
+    return max(ref[2], ref[3].get(BOUND, 0.0))
+
+
 def references():
     from ..integrators import SingleScattering
     from ..render import render
@@ -162,13 +189,13 @@ def references():
     cam = mitsuba_camera()
     mit = SHARED / "reference" / "mitsuba"
     # homog-single
-    r = _cached("homog_single_32", lambda: _homog_single_reference(cam))
-    checks = {}
+    r = _cached("homog_single_32_v2", lambda: _homog_single_reference(cam))
+    checks = _vs_previous("homog_single_32", r["mean"], 32, 40)
     if (mit / "analytic_homog_single.npy").exists():
         checks["vs analytic_homog_single (4x4 binned; its 3x3 sub-pixel rays per 128-pixel)"] = \
             rel_l2(_bin(np.load(mit / "analytic_homog_single.npy"), 4), r["mean"][..., 0])
     refs["homog-single"] = (r["mean"], "closed-form single scattering, equiangular nodes; "
-                            "sub-pixel rays graded toward the star (128^2 near it, 32^2 "
+                            "sub-pixel rays graded toward the star (160^2 near it, 40^2 "
                             "elsewhere)", 0.0, checks)
     # homog-multi
     r = _cached("homog_multi_32", lambda: _pt_reference(homog_scene(), cam, 256, 16, 7000))
@@ -179,17 +206,17 @@ def references():
     refs["homog-multi"] = (r["mean"], f"path tracing, {int(r['spp'])} spp",
                            float(np.linalg.norm(r["stderr"]) / np.linalg.norm(r["mean"])), checks)
     # shell-single
-    r = _cached("shell_single_32", lambda: {"mean": render(
-        shell_scene(0.6), cam, SingleScattering(1024, light_cache=192, shadow=RayMarching(256)),
-        spp=64)})
-    checks = {}
+    r = _cached("shell_single_32_v2", lambda: {"mean": render(
+        shell_scene(0.6), cam, SingleScattering(1536, light_cache=224, shadow=RayMarching(256)),
+        spp=20 * 20)})
+    checks = _vs_previous("shell_single_32", r["mean"], 8, 20)
     if (mit / "ref_shell_single.npy").exists():
         b = _bin(np.load(mit / "ref_shell_single.npy"), 4)
         se = np.sqrt(_bin(np.load(mit / "ref_shell_single_stderr.npy") ** 2, 4) / 16)
         checks["vs Mitsuba ref_shell_single (binned)"] = rel_l2(r["mean"][..., 0], b)
         checks["Mitsuba binned noise"] = float(np.linalg.norm(se) / np.linalg.norm(b))
-    refs["shell-single"] = (r["mean"], "deterministic single scattering, 1024 nodes, 192^3 "
-                            "light cache, 64 sub-pixel rays", 0.0, checks)
+    refs["shell-single"] = (r["mean"], "deterministic single scattering, 1536 nodes, 224^3 "
+                            "light cache, 20 x 20 sub-pixel rays", 0.0, checks)
     # shell-iso-multi
     p = DATA / "render" / "shell_iso_multi_32.npz"
     with np.load(p) as z:
@@ -198,11 +225,13 @@ def references():
                                float(np.linalg.norm(se) / np.linalg.norm(m)), {})
     # sky
     job = sky_job()
-    r = _cached("sky_single_32", lambda: {"mean": render(
-        job.scene, job.camera, SingleScattering(1024, sampling="adaptive",
-                                                shadow=GaussLegendre(32)), spp=36)})
-    refs["sky"] = (r["mean"], "deterministic single scattering, 1024 adaptive nodes, 32 "
-                   "Gauss-Legendre shadow nodes, 6 x 6 sub-pixel rays", 0.0, {})
+    r = _cached("sky_single_32_v2", lambda: {"mean": render(
+        job.scene, job.camera, SingleScattering(1280, sampling="adaptive",
+                                                shadow=GaussLegendre(40)), spp=18 * 18,
+        pixel_batch=2)})  # memory: 1280 x 40 shadow nodes per ray
+    refs["sky"] = (r["mean"], "deterministic single scattering, 1280 adaptive nodes, 40 "
+                   "Gauss-Legendre shadow nodes, 18 x 18 sub-pixel rays", 0.0,
+                   _vs_previous("sky_single_32", r["mean"], 6, 18))
     return refs
 
 
@@ -450,6 +479,7 @@ def auto_rows(refs, tolerances, scenes=IMAGE_SCENES, fixed=()):
     for name in scenes:
         scene, cam = _scene_camera(name)
         ref, _, noise, _ = refs[name]
+        unresolved = ref_uncertainty(refs[name])
         for tol in tolerances:
             best = min((x[5] for x in fixed if x[0] == name and isinstance(x[5], float)),
                        default=None)
@@ -468,12 +498,13 @@ def auto_rows(refs, tolerances, scenes=IMAGE_SCENES, fixed=()):
             wall_choose = time.perf_counter() - t0
             fn = lambda ch=ch, scene=scene, cam=cam: render(  # noqa: E731
                 scene, cam, ch.integrator, spp=ch.spp, key=jax.random.key(2), focus="lights",
-                focus_spp=ch.settings.get("focus_spp"))
+                focus_spp=ch.settings.get("focus_spp"), prepared=ch.prepared)
             img, t_render = _timed(fn, warm=t_choose_ok(ch))
             err = rel_l2(img, ref)
             err_c = float(np.sqrt(max(err**2 - noise**2, 0.0)))
-            if noise > tol:  # the reference cannot tell whether the tolerance is met
-                err_c = f"{err_c:.2g} (unverifiable: reference noise {noise:.2g} > tolerance)"
+            if unresolved > tol:  # the reference cannot tell whether the tolerance is met
+                err_c = (f"{err_c:.2g} (unverifiable: reference noise or own error "
+                         f"{unresolved:.2g} > tolerance)")
             out.append([name, tol, ch.method, ", ".join(f"{k}={v}" for k, v in
                                                        ch.settings.items()),
                         ch.predicted_error, err_c, ch.pilot_seconds + t_render,
@@ -592,7 +623,7 @@ def main(argv=None) -> int:
     tols = [float(t) for t in a.tolerances.split(",")]
     auto = [] if a.no_auto else auto_rows(refs, tols, [s for s in scenes if s in IMAGE_SCENES],
                                           rows)
-    noise_of = {k: v[2] for k, v in refs.items()}
+    noise_of = {k: ref_uncertainty(v) for k, v in refs.items()}
     for r in auto:  # best fixed method meeting the tolerance (where the reference can tell)
         fixed = [x for x in rows if x[0] == r[0] and isinstance(x[3], float) and x[5] <= r[1]
                  and noise_of.get(r[0], 0.0) <= r[1]]
@@ -617,7 +648,9 @@ def main(argv=None) -> int:
         " (from the repository root)", "",
         "Errors are relative L2 against the reference of each scene (below); where the "
         "reference is itself noisy its noise is also removed in quadrature (that column decides "
-        "what meets a tolerance). Times are wall seconds of a compiled call (a first call "
+        "what meets a tolerance); a tolerance below a reference's noise or estimated own error "
+        "cannot be checked against it: no fixed row counts as meeting it and auto's error there "
+        "is marked unverifiable. Times are wall seconds of a compiled call (a first call "
         "compiles) unless marked.", "",
         "References:", *ref_lines, "",
         markdown_table(["scene", "method", "settings", "wall s", "rel L2",

@@ -398,8 +398,9 @@ def _probe(scene, camera):
 
 def _ladder_det(pilot, fam, tol, rows, cols, w, budget=float("inf")):
     """Greedy ascent over the settings' ladders on the pilot pixels; returns (settings,
-    predicted error, predicted seconds), or (None, error estimate, inf) when a ladder ends
-    first or the predicted time passes ``budget`` (the ascent only gets dearer). Times are
+    predicted error, predicted seconds), or (None, error estimate, inf) when every ladder is
+    at its top first (a ladder at its top counts with its last difference extrapolated,
+    d r / (1 - r)) or the predicted time passes ``budget`` (the ascent only gets dearer). Times are
     predicted full-render seconds (prepare + every pixel), so a setting that refines the light
     cache is charged its whole volume, not a per-pixel cost."""
     target = SAFETY * tol
@@ -418,6 +419,7 @@ def _ladder_det(pilot, fam, tol, rows, cols, w, budget=float("inf")):
 
     levels = dict.fromkeys(lad, 0)
     last = dict.fromkeys(lad)
+    last_r = dict.fromkeys(lad, 0.5)
     while True:
         base, t_base = run(levels)
         if t_base > budget:
@@ -425,6 +427,9 @@ def _ladder_det(pilot, fam, tol, rows, cols, w, budget=float("inf")):
         est = {}
         for k, v in lad.items():
             if levels[k] + 1 >= len(v):
+                # a ladder's top: its error extrapolated from the last difference, d r / (1 - r)
+                if last[k] is not None:
+                    est[k] = (0.0, last[k] * last_r[k] / (1.0 - last_r[k]), float("inf"))
                 continue
             up = dict(levels)
             up[k] += 1
@@ -433,17 +438,22 @@ def _ladder_det(pilot, fam, tol, rows, cols, w, budget=float("inf")):
             r = 0.5 if last[k] is None else float(np.clip(d / max(last[k], 1e-300), 0.25, 0.75))
             est[k] = (d, d / (1.0 - r), max(t_up - t_base, 1e-9))
         total = sum(e[1] for e in est.values())
-        if len(est) < len(lad):  # a ladder is exhausted: its remaining error is unknown
+        if len(est) < len(lad):  # a one-rung ladder: its error is unknown
             return None, total, float("inf")
         if total <= target:
             break
+        if all(math.isinf(e[2]) for e in est.values()):  # every ladder at its top
+            return None, total, float("inf")
         # the rung that removes the most predicted error per predicted full-render second
         k = max(est, key=lambda k: est[k][1] / est[k][2])
         if TRACE:
             print(f"auto: {fam.name} {dict((q, lad[q][levels[q]]) for q in lad)} "
                   f"{t_base:.3g} s; " + ", ".join(f"{q}: {e[1]:.2g} (+{e[2]:.2g} s)"
                                                   for q, e in est.items()) + f" -> {k}")
+        d_prev = last[k]
         last[k] = est[k][0]
+        if d_prev is not None:
+            last_r[k] = float(np.clip(last[k] / max(d_prev, 1e-300), 0.25, 0.75))
         levels[k] += 1
     chosen = {k: v[levels[k]] for k, v in lad.items()}
     return chosen, total, t_base

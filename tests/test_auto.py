@@ -2,6 +2,7 @@
 against independent references, and the checks on its input."""
 
 import json
+import math
 from pathlib import Path
 
 import jax.numpy as jnp
@@ -218,3 +219,36 @@ def test_auto_meets_tolerance_in_a_grid_medium(tol):
     err = np.linalg.norm(img - ref) / np.linalg.norm(ref)
     assert err <= tol, (err, ch.settings)
     assert ch.prepared is not None        # the pilot's light cache, reused by the render
+
+
+class _FakePilot:
+    """Pilot images with a known error per setting: I = 1 + sum_k c_k 4^-level_k (second
+    order in a doubling ladder), one pixel, cost 1 s per rung sum."""
+
+    def __init__(self, c):
+        self.c, self.last_full_s = c, 0.0
+
+    def pixels(self, integ, spp, rows, cols, focus_spp=None):
+        lv = integ
+        self.last_full_s = 1.0 + sum(lv.values())
+        return np.array([[1.0 + sum(self.c[k] * 4.0 ** -lv[k] for k in lv)]]), 0.0
+
+    def prepare(self, integ):
+        return None, 0.0
+
+
+def _fake_family(tops):
+    return auto._Family("fake", {k: list(range(n)) for k, n in tops.items()},
+                        lambda s: (dict(s), 1))
+
+
+def test_ladder_top_counts_with_its_extrapolated_error():
+    # "a" reaches its top (3 rungs) with 0.16 x 4^-2 = 0.01 left; its last difference 0.03 and
+    # ratio 1/4 extrapolate to 0.03 x (1/4) / (3/4) = 0.01: accepted at tolerance 0.1 (target
+    # 0.05, with b's 0.03), refused at 1e-3 once b is at its top too
+    pilot = _FakePilot({"a": 0.16, "b": 0.02})
+    w = np.ones(1)
+    st, err, secs = auto._ladder_det(pilot, _fake_family({"a": 3, "b": 6}), 0.1, [0], [0], w)
+    assert st is not None and err <= auto.SAFETY * 0.1
+    st, err, secs = auto._ladder_det(pilot, _fake_family({"a": 3, "b": 6}), 1e-3, [0], [0], w)
+    assert st is None and math.isinf(secs) and err > auto.SAFETY * 1e-3

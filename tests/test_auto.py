@@ -207,7 +207,8 @@ def test_auto_uses_uniform_nodes_in_a_grid_and_equiangular_in_closed_form_media(
         assert integ.sampling == want
 
 
-@pytest.mark.parametrize("tol", [1e-1, pytest.param(1e-2, marks=pytest.mark.slow)])
+@pytest.mark.slow  # 47 s at 0.1; its pieces (prepare key, reuse, nodes) are default tests
+@pytest.mark.parametrize("tol", [1e-1, 1e-2])
 def test_auto_meets_tolerance_in_a_grid_medium(tol):
     # reference: uniform nodes, light cache and sub-pixel counts all off auto's ladders
     from pmastro.transmittance import RayMarching

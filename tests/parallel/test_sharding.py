@@ -28,6 +28,7 @@ def test_sharded_render_equals_single_device():
     _run("render", str(DENSITY))
 
 
+@pytest.mark.slow  # 90 s; sharding equality stays in the default run through the render test
 def test_sharded_planeparallel_batch_equals_single_device():
     _run("planeparallel")
 

@@ -34,6 +34,7 @@ def _err(a, b):
                rel_err(a.boa_down_diffuse_I, b.boa_down_diffuse_I))
 
 
+@pytest.mark.slow  # 75 s; the CLI default stays covered by the reference cases through it
 def test_strongly_forward_layer_converges_where_fixed_32_streams_fail():
     lay = _hg(0.85, 0.9, 1.0)
     kw = dict(mu0=1.0, albedo=0.0, **GEOM)

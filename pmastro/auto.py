@@ -188,11 +188,8 @@ class _Pilot:
 
 
 def _prepare_key(integrator):
-    """What ``integrator.prepare`` depends on: for deterministic single scattering only the
-    light cache and its shadow estimator (not the camera-ray nodes), else the whole repr."""
-    if isinstance(integrator, SingleScattering):
-        return ("single-scattering", integrator.light_cache, repr(integrator.shadow))
-    return repr(integrator)
+    """What ``integrator.prepare`` depends on (``AbstractIntegrator.prepare_key``)."""
+    return integrator.prepare_key()
 
 
 def _pilot_sample(preview, m, seed=0):

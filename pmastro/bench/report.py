@@ -125,9 +125,7 @@ def _cached(name, fn):
 def _homog_single_reference(cam):
     """Closed-form single scattering, 1536 equiangular nodes; 40 x 40 sub-pixel rays graded
     toward the star's image (a 1/r singularity), and 160 x 160 in the 4 x 4 pixels about it,
-    where even graded rules converge slowest. (Node and ray counts off the ladders of
-    ``pmastro.auto``: a choice on the same nodes would share the reference's quadrature error
-    and look exact.)"""
+    where even graded rules converge slowest (counts off auto's ladders: module docstring)."""
     import jax.numpy as jnp
 
     from ..integrators import SingleScattering
@@ -161,10 +159,9 @@ BOUND = "its own error, estimated (first order in the sub-pixel rays per side)"
 
 
 def _vs_previous(name, img, n_old, n_new):
-    """The deterministic references' node and ray counts are off the ladders of
-    ``pmastro.auto`` (a choice on the reference's own nodes shares its quadrature error); the
-    difference D from the earlier, on-ladder reference kept in benchmarks/refs/ (n_old x n_old
-    sub-pixel rays, now n_new x n_new) gives the new one's error, D n_old / (n_new - n_old),
+    """For a reference off auto's ladders (module docstring): the difference D from the
+    earlier, on-ladder reference kept in benchmarks/refs/ (n_old x n_old sub-pixel rays, now
+    n_new x n_new) gives the new one's error, D n_old / (n_new - n_old),
     if it falls only as 1/n (pixels cut by an edge, e.g. the fisheye's rim: the conservative
     case). A tolerance below it cannot be checked against this reference."""
     p = ROOT / "benchmarks" / "refs" / f"{name}.npz"

@@ -20,6 +20,11 @@ class AbstractIntegrator(eqx.Module):
     def prepare(self, scene):
         return None
 
+    def prepare_key(self):
+        """A hashable value that is equal whenever ``prepare`` gives the same output (so a
+        caller comparing settings can build it once); by default the whole integrator."""
+        return repr(self)
+
     @abc.abstractmethod
     def radiance(self, scene, origin, direction, key, prepared): ...
 

@@ -144,6 +144,10 @@ class SingleScattering(AbstractIntegrator):
             lc = None if (atmospheric or m.has_exact_optical_depth) else 64
         return lc
 
+    def prepare_key(self):
+        # the light cache depends on its resolution and shadow estimator, not the camera nodes
+        return ("single-scattering", self.light_cache, repr(self.shadow))
+
     def prepare(self, scene):
         r = self._cache_resolution(scene)
         if r is None or not scene.medium.scatters or not scene.delta_lights:

@@ -54,6 +54,12 @@ import numpy as np
 from .._linalg import cholesky_inv, inv
 from ._math import assoc_legendre, double_gauss, legendre, xi_ims
 
+# Azimuthal modes are solved together (vmap) or, where their working set leaves the cache, in
+# chunks of MODE_CHUNK (lax.map with batch_size): from n_layers * nstr^2 >= MODE_CHUNK_FROM on.
+# Measured (shared-geometry 40-layer batch, benchmarks/RESULTS_planeparallel.md, 2026-12-18):
+# chunks of 4 modes 1.25x faster at nstr 32, 1.1x at nstr 64, slower at nstr 16.
+MODE_CHUNK = 4
+MODE_CHUNK_FROM = 32768
 SSA_GUARD = 1e-8  # w' -> w' (1 - SSA_GUARD)
 SSA_GUARD_F32 = 1e-5  # the same in float32 (1 - 1e-8 rounds to 1 there: k = 0, singular)
 MU0_COINCIDENCE = 1e-5  # |mu0 k - 1| below this: move mu0 ...
@@ -466,7 +472,12 @@ def solve_column(tau, ssa, pmom, phase_up, phase_dn, mu0, view_mu, dphi_rad, alb
         return _solve_mode(m, yq.T, y0, yu.T, par, omega_g, gprime, tau_s, mu0, view_mu, mu_q,
                            w_q, albedo_bc)
 
-    toa_m, boa_m, q_top, q_bot = jax.vmap(one)(jnp.arange(n_modes), ylm_q, ylm_0, ylm_u, parity)
+    mode_in = (jnp.arange(n_modes), ylm_q, ylm_0, ylm_u, parity)
+    if MODE_CHUNK < n_modes and tau.shape[0] * nstr**2 >= MODE_CHUNK_FROM:
+        toa_m, boa_m, q_top, q_bot = jax.lax.map(lambda t: one(*t), mode_in,
+                                                 batch_size=MODE_CHUNK)
+    else:
+        toa_m, boa_m, q_top, q_bot = jax.vmap(one)(*mode_in)
     # (M, 3, nmu) -> azimuth sum
     cosm = jnp.cos(jnp.asarray(ms, dt)[:, None] * dphi_rad[None, :])  # (M, nphi)
     toa = jnp.einsum("msu,mp->spu", toa_m, cosm)

@@ -1,0 +1,74 @@
+"""Solver variants against each other in one process: the shared-geometry 40-layer batch
+(8 wavelengths x 8 mu0, as `pmastro bench planeparallel --shared-nstr-40`) with module
+constants of ``pmastro.planeparallel._solver`` set per variant before tracing.
+
+    python benchmarks/scripts/pp_variants.py NSTRS NAME:CONST=VALUE[,CONST=VALUE] ...
+
+e.g. ``python benchmarks/scripts/pp_variants.py 32,64 all:MODE_CHUNK_FROM=10**9 \\
+c4:MODE_CHUNK=4,MODE_CHUNK_FROM=0 c8:MODE_CHUNK=8,MODE_CHUNK_FROM=0``. Every variant starts
+from the module's defaults; JAX's caches are cleared between variants; the timed calls are
+interleaved (11 rounds) so that a drift in the machine's speed hits all variants alike. Prints
+each variant's largest relative difference of the TOA reflectance from the first variant and
+the median time per solve under lax.map over the wavelengths (the faster batching at 40 layers).
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+import jax
+import numpy as np
+
+jax.config.update("jax_enable_x64", True)
+
+from pmastro.bench.planeparallel import DPHI, VIEW_MU, shared_inputs_40  # noqa: E402
+from pmastro.planeparallel import _solver as S  # noqa: E402
+from pmastro.planeparallel import solve  # noqa: E402
+
+
+def main():
+    nstrs = [int(x) for x in sys.argv[1].split(",")]
+    variants = {}
+    for spec in sys.argv[2:]:
+        name, _, kv = spec.partition(":")
+        variants[name] = {k: eval(v) for k, v in (i.split("=") for i in kv.split(",") if i)}
+    defaults = {k: getattr(S, k) for d in variants.values() for k in d}
+    xs, mu0s, alb = shared_inputs_40()
+    for nstr in nstrs:
+        fns = {}
+        for name, consts in variants.items():
+            for k, v in {**defaults, **consts}.items():
+                setattr(S, k, v)
+            jax.clear_caches()
+
+            def f(lay, m, al):
+                return solve(lay, mu0=m, view_mu=VIEW_MU, view_dphi_deg=DPHI, albedo=al,
+                             nstr=nstr)
+
+            per = jax.vmap(f, in_axes=(None, 0, None))
+            fns[name] = jax.jit(lambda x, m, al: jax.lax.map(
+                lambda t: per(t[0], m, t[1]), (x, al))).lower(xs, mu0s, alb).compile()
+        for k, v in defaults.items():
+            setattr(S, k, v)
+        ref = None
+        for name, fn in fns.items():
+            r = np.asarray(jax.block_until_ready(fn(xs, mu0s, alb)).toa_up_reflectance)
+            ref = r if ref is None else ref
+            print(f"nstr {nstr} {name}: max rel. diff of TOA reflectance from "
+                  f"{next(iter(fns))}: {float(np.max(np.abs(r - ref) / np.abs(ref))):.1e}")
+        ts = {k: [] for k in fns}
+        for _ in range(11):
+            for name, fn in fns.items():
+                t0 = time.perf_counter()
+                jax.block_until_ready(fn(xs, mu0s, alb))
+                ts[name].append(time.perf_counter() - t0)
+        base = np.median(ts[next(iter(fns))])
+        for name in fns:
+            med = np.median(ts[name])
+            print(f"nstr {nstr} {name}: {med / 64:.3e} s per solve (min {min(ts[name]) / 64:.3e}),"
+                  f" {base / med:.2f}x the first", flush=True)
+
+
+if __name__ == "__main__":
+    main()

@@ -2,7 +2,7 @@
 (8 wavelengths x 8 mu0, as `pmastro bench planeparallel --shared-nstr-40`) with module
 constants of ``pmastro.planeparallel._solver`` set per variant before tracing.
 
-    python benchmarks/scripts/pp_variants.py NSTRS NAME:CONST=VALUE[,CONST=VALUE] ...
+    python benchmarks/scripts/pp_variants.py [--grad] NSTRS NAME:CONST=VALUE[,CONST=VALUE] ...
 
 e.g. ``python benchmarks/scripts/pp_variants.py 32,64 all:MODE_CHUNK_FROM=10**9 \\
 c4:MODE_CHUNK=4,MODE_CHUNK_FROM=0 c8:MODE_CHUNK=8,MODE_CHUNK_FROM=0``. Every variant starts
@@ -10,6 +10,8 @@ from the module's defaults; JAX's caches are cleared between variants; the timed
 interleaved (11 rounds) so that a drift in the machine's speed hits all variants alike. Prints
 each variant's largest relative difference of the TOA reflectance from the first variant and
 the median time per solve under lax.map over the wavelengths (the faster batching at 40 layers).
+``--grad`` times instead the gradient the benchmark times (reverse mode of the summed outputs
+w.r.t. every leaf of each wavelength's layers and its albedo).
 """
 
 from __future__ import annotations
@@ -18,19 +20,23 @@ import sys
 import time
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 jax.config.update("jax_enable_x64", True)
 
-from pmastro.bench.planeparallel import DPHI, VIEW_MU, shared_inputs_40  # noqa: E402
+from pmastro.bench.planeparallel import DPHI, VIEW_MU, _scalar, shared_inputs_40  # noqa: E402
 from pmastro.planeparallel import _solver as S  # noqa: E402
 from pmastro.planeparallel import solve  # noqa: E402
 
 
 def main():
-    nstrs = [int(x) for x in sys.argv[1].split(",")]
+    args = sys.argv[1:]
+    grad = args[0] == "--grad"
+    args = args[1:] if grad else args
+    nstrs = [int(x) for x in args[0].split(",")]
     variants = {}
-    for spec in sys.argv[2:]:
+    for spec in args[1:]:
         name, _, kv = spec.partition(":")
         variants[name] = {k: eval(v) for k, v in (i.split("=") for i in kv.split(",") if i)}
     defaults = {k: getattr(S, k) for d in variants.values() for k in d}
@@ -47,15 +53,22 @@ def main():
                              nstr=nstr)
 
             per = jax.vmap(f, in_axes=(None, 0, None))
-            fns[name] = jax.jit(lambda x, m, al: jax.lax.map(
-                lambda t: per(t[0], m, t[1]), (x, al))).lower(xs, mu0s, alb).compile()
+            if grad:
+                g = jax.grad(lambda x, m, al: jnp.sum(jax.vmap(lambda mi: _scalar(f(x, mi, al)))(m)),
+                             argnums=(0, 2))
+                fn = lambda x, m, al: jax.lax.map(lambda t: g(t[0], m, t[1]), (x, al))
+            else:
+                fn = lambda x, m, al: jax.lax.map(lambda t: per(t[0], m, t[1]), (x, al))
+            fns[name] = jax.jit(fn).lower(xs, mu0s, alb).compile()
         for k, v in defaults.items():
             setattr(S, k, v)
         ref = None
         for name, fn in fns.items():
-            r = np.asarray(jax.block_until_ready(fn(xs, mu0s, alb)).toa_up_reflectance)
+            out = jax.block_until_ready(fn(xs, mu0s, alb))
+            r = (np.concatenate([np.ravel(v) for v in jax.tree.leaves(out)]) if grad
+                 else np.asarray(out.toa_up_reflectance))
             ref = r if ref is None else ref
-            print(f"nstr {nstr} {name}: max rel. diff of TOA reflectance from "
+            print(f"nstr {nstr} {name}: max rel. diff of {'gradient' if grad else 'TOA reflectance'} from "
                   f"{next(iter(fns))}: {float(np.max(np.abs(r - ref) / np.abs(ref))):.1e}")
         ts = {k: [] for k in fns}
         for _ in range(11):

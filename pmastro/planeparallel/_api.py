@@ -245,6 +245,13 @@ def solve(layers: Layers, *, mu0, view_mu, view_dphi_deg, albedo=0.0, fbeam=1.0,
     :func:`solve_converged` reports such cases as not converged
     (benchmarks/RESULTS_planeparallel.md).
 
+    Batches: for several solar cosines of one atmosphere, ``jax.vmap(..., in_axes=(None, 0))``
+    over mu0 with the layers shared, so that the eigenproblems and the elimination are computed
+    once and only matrix products are batched. Over wavelengths at 40 layers on CPU,
+    ``jax.lax.map`` over the wavelengths of that vmap ran 1.3-1.8x faster than a second vmap at
+    nstr 16-32 (its working set stays in cache), a vmap 1.3x faster at nstr 8 on two cores
+    (benchmarks/RESULTS_planeparallel.md, 2026-12-18).
+
     Differentiable w.r.t. every array input (tau, ssa, phase parameters, albedo, mu0, view_mu,
     fluxes). At mu0 = 1 exactly, the derivative w.r.t. mu0 of azimuth-dependent radiances is
     infinite physically; it is returned as the one-sided finite part (sqrt(1 - mu0^2) has a

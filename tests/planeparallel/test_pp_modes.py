@@ -87,3 +87,20 @@ def test_mode_sum_of_truncated_phase_equals_legendre_series():
     b = jax.jit(lambda m, *x: _nt_corrections(*x, nstr=nstr, modes=m))(modes, *args)
     for x, y in zip(a, b, strict=True):
         np.testing.assert_allclose(np.asarray(y), np.asarray(x), rtol=1e-11, atol=1e-14)
+
+
+def test_modes_in_chunks_equal_modes_at_once(monkeypatch):
+    """Deep columns solve their modes in chunks of ``MODE_CHUNK`` (lax.map) instead of all at
+    once (vmap), only for speed: forced on for this small column, with a mode count that leaves
+    a remainder (7 = 4 + 3), every output must agree with the one-vmap solution to rounding."""
+    from pmastro.planeparallel import _solver as S
+
+    def run(chunk_from):
+        monkeypatch.setattr(S, "MODE_CHUNK_FROM", chunk_from)
+        jax.clear_caches()
+        return _solve(0.9, 7, nstr=8)
+
+    at_once, chunked = run(10**9), run(0)
+    for name in ("toa_up_I", "boa_down_diffuse_I", "toa_up", "boa_diffuse_down", "S_bottom"):
+        a, b = np.asarray(getattr(at_once, name)), np.asarray(getattr(chunked, name))
+        np.testing.assert_allclose(b, a, rtol=1e-12, atol=1e-15, err_msg=name)

@@ -119,8 +119,9 @@ class _Pilot:
 
     def prepare(self, integrator):
         """(prepared, seconds to run prepare once, excluding compilation); kept per
-        :func:`_prepare_key`, so rungs that change only the camera-ray settings reuse it."""
-        k = _prepare_key(integrator)
+        ``integrator.prepare_key()``, so rungs that change only the camera-ray settings reuse
+        it."""
+        k = integrator.prepare_key()
         if k not in self._prep:
             f = eqx.filter_jit(lambda i, s: i.prepare(s))
             t0 = time.perf_counter()
@@ -185,11 +186,6 @@ class _Pilot:
         self.last_full_s = (t2 - t1) * self.camera.height * self.camera.width / len(rows)
         self._memo[memo] = (out, t2 - t1)
         return out, t2 - t1
-
-
-def _prepare_key(integrator):
-    """What ``integrator.prepare`` depends on (``AbstractIntegrator.prepare_key``)."""
-    return integrator.prepare_key()
 
 
 def _pilot_sample(preview, m, seed=0):
@@ -415,7 +411,7 @@ def _ladder_det(pilot, fam, tol, rows, cols, w, budget=float("inf")):
         return cache[key]
 
     levels = dict.fromkeys(lad, 0)
-    last = dict.fromkeys(lad)
+    last = dict.fromkeys(lad)  # per ladder: its last difference and convergence ratio
     last_r = dict.fromkeys(lad, 0.5)
     while True:
         base, t_base = run(levels)
@@ -426,14 +422,15 @@ def _ladder_det(pilot, fam, tol, rows, cols, w, budget=float("inf")):
             if levels[k] + 1 >= len(v):
                 # a ladder's top: its error extrapolated from the last difference, d r / (1 - r)
                 if last[k] is not None:
-                    est[k] = (0.0, last[k] * last_r[k] / (1.0 - last_r[k]), float("inf"))
+                    est[k] = (0.0, last[k] * last_r[k] / (1.0 - last_r[k]), float("inf"),
+                              last_r[k])
                 continue
             up = dict(levels)
             up[k] += 1
             img, t_up = run(up)
             d = _rel_l2(base, img, w)
             r = 0.5 if last[k] is None else float(np.clip(d / max(last[k], 1e-300), 0.25, 0.75))
-            est[k] = (d, d / (1.0 - r), max(t_up - t_base, 1e-9))
+            est[k] = (d, d / (1.0 - r), max(t_up - t_base, 1e-9), r)
         total = sum(e[1] for e in est.values())
         if len(est) < len(lad):  # a one-rung ladder: its error is unknown
             return None, total, float("inf")
@@ -447,10 +444,7 @@ def _ladder_det(pilot, fam, tol, rows, cols, w, budget=float("inf")):
             print(f"auto: {fam.name} {dict((q, lad[q][levels[q]]) for q in lad)} "
                   f"{t_base:.3g} s; " + ", ".join(f"{q}: {e[1]:.2g} (+{e[2]:.2g} s)"
                                                   for q, e in est.items()) + f" -> {k}")
-        d_prev = last[k]
-        last[k] = est[k][0]
-        if d_prev is not None:
-            last_r[k] = float(np.clip(last[k] / max(d_prev, 1e-300), 0.25, 0.75))
+        last[k], last_r[k] = est[k][0], est[k][3]
         levels[k] += 1
     chosen = {k: v[levels[k]] for k, v in lad.items()}
     return chosen, total, t_base

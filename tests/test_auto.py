@@ -181,8 +181,8 @@ def _shell_grid(n=8):
 
 def test_prepare_key_ignores_the_camera_ray_nodes():
     a = SingleScattering(16, light_cache=16)
-    assert auto._prepare_key(a) == auto._prepare_key(SingleScattering(64, light_cache=16))
-    assert auto._prepare_key(a) != auto._prepare_key(SingleScattering(16, light_cache=24))
+    assert a.prepare_key() == SingleScattering(64, light_cache=16).prepare_key()
+    assert a.prepare_key() != SingleScattering(16, light_cache=24).prepare_key()
 
 
 def test_render_reuses_a_given_prepare_output_exactly():

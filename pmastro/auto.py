@@ -439,7 +439,9 @@ def _ladder_det(pilot, fam, tol, rows, cols, w, budget=float("inf")):
         if all(math.isinf(e[2]) for e in est.values()):  # every ladder at its top
             return None, total, float("inf")
         # the rung that removes the most predicted error per predicted full-render second
-        k = max(est, key=lambda k: est[k][1] / est[k][2])
+        # (a ladder at its top cannot be climbed: on a tie at zero gain it was picked and ran off
+        # its end)
+        k = max((q for q in est if not math.isinf(est[q][2])), key=lambda q: est[q][1] / est[q][2])
         if TRACE:
             print(f"auto: {fam.name} {dict((q, lad[q][levels[q]]) for q in lad)} "
                   f"{t_base:.3g} s; " + ", ".join(f"{q}: {e[1]:.2g} (+{e[2]:.2g} s)"

@@ -253,3 +253,13 @@ def test_ladder_top_counts_with_its_extrapolated_error():
     assert st is not None and err <= auto.SAFETY * 0.1
     st, err, secs = auto._ladder_det(pilot, _fake_family({"a": 3, "b": 6}), 1e-3, [0], [0], w)
     assert st is None and math.isinf(secs) and err > auto.SAFETY * 1e-3
+
+
+def test_a_ladder_at_its_top_is_never_climbed():
+    # "a" tops out with error left; "b" changes nothing (zero gain, a tie with the top ladder):
+    # the ascent climbs b to its top and then refuses, instead of stepping past a's last rung
+    # (it raised IndexError)
+    pilot = _FakePilot({"a": 0.16, "b": 0.0})
+    st, err, secs = auto._ladder_det(pilot, _fake_family({"a": 2, "b": 4}), 1e-3, [0], [0],
+                                     np.ones(1))
+    assert st is None and math.isinf(secs) and err > auto.SAFETY * 1e-3

@@ -57,7 +57,7 @@ from ._math import assoc_legendre, double_gauss, legendre, xi_ims
 # Azimuthal modes are solved together (vmap) or, where their working set leaves the cache, in
 # chunks of MODE_CHUNK (lax.map with batch_size): from n_layers * nstr^2 >= MODE_CHUNK_FROM on.
 # Measured (shared-geometry 40-layer batch, benchmarks/RESULTS_planeparallel.md, 2026-12-18):
-# chunks of 4 modes 1.25x faster at nstr 32, 1.1x at nstr 64, slower at nstr 16.
+# chunks of 4 modes 1.26x faster at nstr 32, 1.13x at nstr 64, 0.86x at nstr 16.
 MODE_CHUNK = 4
 MODE_CHUNK_FROM = 32768
 SSA_GUARD = 1e-8  # w' -> w' (1 - SSA_GUARD)

@@ -532,29 +532,40 @@ def render_auto(scene, camera, tolerance, *, orders="all", key=None, **kw):
     return img, choice
 
 
-def choose_planeparallel(layers, tolerance, *, nstrs=(4, 8, 16, 32, 64, 128), **solve_kw):
-    """A plane-parallel medium: the discrete-ordinates solver with the fewest streams whose
-    top-of-atmosphere radiances (``Solution.toa_up_I``) are predicted within
-    ``tolerance`` (relative L2), by the same next-rung rule as :func:`choose`. Returns
-    (solution, Choice)."""
-    from .planeparallel import solve
+def choose_planeparallel(layers, tolerance, *, nstrs=(4, 8, 16, 32, 64, 128), first=3,
+                         **solve_kw):
+    """A plane-parallel medium: the discrete-ordinates solver, streams doubled until the
+    top-of-atmosphere radiances (``Solution.toa_up_I``) are predicted within ``tolerance``
+    (relative L2). Returns (solution, Choice).
+
+    Every rung is a full solve, so the finest one solved is the one returned, and its error
+    is predicted from the last two: d r / (1 - r), d the relative change from the rung below,
+    r the ratio of the last two changes clipped to [0.25, 0.75] (0.5 while only one exists),
+    against ``SAFETY x tolerance`` as in :func:`choose`. The ``first`` rungs are solved in
+    one compiled call (:func:`pmastro.planeparallel.solve_ladder`): a one-layer solve costs
+    less than the Python around it."""
+    from .planeparallel import solve, solve_ladder
 
     tol = check_tolerance(tolerance)
     target = SAFETY * tol
     t0 = time.perf_counter()
-    sols, diffs = [], []
+    sols = list(solve_ladder(layers, nstrs=nstrs[:first], **solve_kw))
+    diffs = []
     for i, n in enumerate(nstrs):
-        sols.append(solve(layers, nstr=n, **solve_kw))
+        if i >= len(sols):
+            sols.append(solve(layers, nstr=n, **solve_kw))
         if i == 0:
             continue
-        a, b = (np.asarray(s.toa_up_I) for s in sols[-2:])
+        a, b = (np.asarray(s.toa_up_I) for s in sols[i - 1:i + 1])
         diffs.append(float(np.linalg.norm(a - b) / np.linalg.norm(b)))
         r = 0.5 if len(diffs) < 2 else float(np.clip(diffs[-1] / max(diffs[-2], 1e-300),
                                                      0.25, 0.75))
-        if diffs[-1] / (1 - r) <= target:
-            ch = Choice("plane-parallel", {"nstr": nstrs[i - 1]}, None, 1, diffs[-1] / (1 - r),
-                        float("nan"), time.perf_counter() - t0,
-                        "plane-parallel medium: discrete ordinates, streams by the next-rung rule")
-            return sols[-2], ch
+        err = diffs[-1] * r / (1 - r)
+        if err <= target and i + 1 >= min(first, len(nstrs)):
+            ch = Choice("plane-parallel", {"nstr": n}, None, 1, err, float("nan"),
+                        time.perf_counter() - t0,
+                        "plane-parallel medium: discrete ordinates, streams doubled until the "
+                        "predicted error of the last is within the tolerance")
+            return sols[i], ch
     raise ToleranceError(f"plane-parallel: nstr={nstrs[-1]} is predicted to miss "
                          f"tolerance={tol:g} (last difference {diffs[-1]:.2g}).")

@@ -104,16 +104,25 @@ def test_auto_picks_emission_absorption_without_scattering():
 
 
 def test_auto_planeparallel_meets_tolerance_against_disort():
+    from pmastro.planeparallel import solve
     from pmastro.planeparallel._cli import parse_case
 
     cases = json.loads((DATA / "disort/cases.json").read_text())
     case = next(c for c in cases if c["id"] == "c_hg_g0.75_ssa0.9_tau1_mu0_0.5")
     lay, kw = parse_case(case, 0)
     ref = np.asarray(case["outputs"]["toa_up_I"])
+    chosen = {}
     for tol in (1e-1, 1e-2, 1e-3):
         sol, ch = auto.choose_planeparallel(lay, tol, **kw)
         err = np.linalg.norm(np.asarray(sol.toa_up_I) - ref) / np.linalg.norm(ref)
         assert err <= tol, (tol, err, ch.settings)
+        assert ch.predicted_error <= auto.SAFETY * tol
+        chosen[tol] = sol, ch.settings["nstr"]
+    # the returned solution is the one at the stream count reported; at 0.1 it comes from the
+    # first rungs solved in one call (pmastro.planeparallel.solve_ladder)
+    sol, n = chosen[1e-1]
+    np.testing.assert_array_equal(np.asarray(sol.toa_up_I),
+                                  np.asarray(solve(lay, nstr=n, **kw).toa_up_I))
 
 
 @pytest.mark.parametrize("bad", [0.0, 1.0, -1e-3, float("nan"), "1e-2", True])

@@ -58,12 +58,22 @@ def rel_l2(a, b):
     return float(np.linalg.norm(a - b) / np.linalg.norm(b))
 
 
-def _timed(fn, warm=True):
+def _timed(fn, warm=True, short=0.05, reps=7):
+    """(output, seconds) of one call; a call shorter than ``short`` seconds is repeated
+    ``reps`` times and the median taken (millisecond calls vary by 2x from call to call)."""
     if warm:
         fn()
     t0 = time.perf_counter()
     out = fn()
-    return out, time.perf_counter() - t0
+    t = time.perf_counter() - t0
+    if t < short:
+        ts = []
+        for _ in range(reps):
+            t0 = time.perf_counter()
+            fn()
+            ts.append(time.perf_counter() - t0)
+        t = float(np.median(ts))
+    return out, t
 
 
 def mitsuba_camera(n=N):
@@ -392,15 +402,14 @@ def transmittance_rows(quick):
 def slab_rows(quick):
     from ..integrators import PathTracer
     from ..planeparallel import solve
-    from ..planeparallel._cli import outputs, parse_case
+    from ..planeparallel._cli import parse_case
 
     case = _slab_case()
     ref = np.asarray(case["outputs"]["toa_up_I"])
     lay, kw = parse_case(case, 0)
     rows = []
     for n in (4, 8, 16, 32):
-        f = lambda n=n: np.asarray(outputs(solve(lay, nstr=n, **kw), kw["mu0"],  # noqa: E731
-                                           kw["fbeam"])["toa_up_I"])
+        f = lambda n=n: np.asarray(solve(lay, nstr=n, **kw).toa_up_I)  # noqa: E731
         val, t = _timed(f)
         e = rel_l2(val, ref)
         rows.append(["slab", "plane-parallel (discrete ordinates)", f"nstr {n}", t, e, e,
@@ -516,13 +525,9 @@ def auto_rows(refs, tolerances, scenes=IMAGE_SCENES, fixed=()):
         t0 = time.perf_counter()
         sol, ch = auto.choose_planeparallel(lay, tol, **kw)
         wall = time.perf_counter() - t0
-        from ..planeparallel import solve
-
         n = ch.settings["nstr"]
-        # the ladder's solves up to the rung above the choice, compiled (the choice is one of
-        # them, so there is no separate render)
-        t = sum(_timed(lambda m=m: np.asarray(solve(lay, nstr=m, **kw).toa_up_I))[1]
-                for m in (4, 8, 16, 32, 64, 128) if m <= 2 * n)
+        # the whole choice, compiled (the returned solution is its last solve: no render)
+        t = _timed(lambda tol=tol: auto.choose_planeparallel(lay, tol, **kw))[1]
         out.append(["slab", tol, ch.method, f"nstr={n}", ch.predicted_error,
                     rel_l2(np.asarray(sol.toa_up_I), refv), t, wall])
     return out

@@ -9,8 +9,10 @@ from ._api import Solution as Solution
 from ._api import layers_from_components as layers_from_components
 from ._api import solve as solve
 from ._api import solve_converged as solve_converged
+from ._api import solve_ladder as solve_ladder
 
-__all__ = ["Layers", "Solution", "solve", "solve_converged", "layers_from_components"]
+__all__ = ["Layers", "Solution", "solve", "solve_converged", "solve_ladder",
+           "layers_from_components"]
 
 from ._atmosphere import Atmosphere as Atmosphere  # noqa: E402
 

@@ -257,18 +257,45 @@ def solve(layers: Layers, *, mu0, view_mu, view_dphi_deg, albedo=0.0, fbeam=1.0,
     infinite physically; it is returned as the one-sided finite part (sqrt(1 - mu0^2) has a
     zero-gradient guard).
     """
+    arrays, statics = _checked_inputs(layers, (nstr,), n_modes, n_moments, surface, mu0=mu0,
+                                      view_mu=view_mu, view_dphi_deg=view_dphi_deg,
+                                      albedo=albedo, fbeam=fbeam, fisot=fisot, fluor=fluor)
+    return _solve_impl(layers, *arrays, **statics[0], surface=surface, corrections=corrections)
+
+
+def solve_ladder(layers: Layers, *, nstrs: Sequence[int], n_moments: int | None = None,
+                 surface: str = "superposition", corrections: bool = True,
+                 **arrays) -> tuple[Solution, ...]:
+    """:func:`solve` at each stream count of ``nstrs`` (all azimuthal modes), in one compiled
+    call: the inputs are checked and the call dispatched once, not once per count. For
+    convergence checks in stream count, where a one-layer solve costs less than the Python
+    around it (``pmastro.auto.choose_planeparallel``). ``arrays``: the array inputs of
+    :func:`solve` (mu0, view_mu, view_dphi_deg, albedo, fbeam, fisot, fluor)."""
+    nstrs = tuple(nstrs)
+    if not nstrs:
+        raise ValueError("nstrs is empty; allowed: one or more even stream counts >= 4.")
+    args, statics = _checked_inputs(layers, nstrs, None, n_moments, surface, **arrays)
+    return _solve_many(layers, *args, statics=tuple(tuple(st.items()) for st in statics),
+                       surface=surface, corrections=corrections)
+
+
+def _checked_inputs(layers, nstrs, n_modes, n_moments, surface, *, mu0, view_mu,
+                    view_dphi_deg, albedo=0.0, fbeam=1.0, fisot=0.0, fluor=0.0):
+    """The checks of :func:`solve`: (checked arrays, one dict of static settings per nstr)."""
     if not isinstance(layers, Layers):
         raise TypeError(f"layers is a {type(layers).__name__}; allowed: Layers.")
     if surface not in ("superposition", "direct"):
         raise ValueError(f"surface={surface!r} is not allowed: 'superposition' or 'direct'.")
-    if n_moments is None:
-        n_moments = layers.default_n_moments(nstr) if isinstance(nstr, int) else 0
-    if layers.pmom is not None:
-        if n_moments > layers.pmom.shape[1]:
-            n_moments = layers.pmom.shape[1]
-    _check_static(nstr, n_modes, n_moments)
-    if n_modes is None:
-        n_modes = layers.default_n_modes(nstr)
+    statics = []
+    for nstr in nstrs:
+        nm = n_moments
+        if nm is None:
+            nm = layers.default_n_moments(nstr) if isinstance(nstr, int) else 0
+        if layers.pmom is not None:
+            nm = min(nm, layers.pmom.shape[1])
+        _check_static(nstr, n_modes, nm)
+        statics.append(dict(nstr=nstr, n_moments=nm, n_modes=layers.default_n_modes(nstr)
+                            if n_modes is None else n_modes))
     mu0 = _check_mu0(mu0)
     mu = _check_view_mu(view_mu)
     dphi = check_finite("view_dphi_deg", as_float_array("view_dphi_deg", view_dphi_deg, ndim=1))
@@ -276,9 +303,13 @@ def solve(layers: Layers, *, mu0, view_mu, view_dphi_deg, albedo=0.0, fbeam=1.0,
     fbeam = check_nonnegative("fbeam", as_float_array("fbeam", fbeam, ndim=0))
     fisot = check_nonnegative("fisot", as_float_array("fisot", fisot, ndim=0))
     fluor = check_nonnegative("fluor", as_float_array("fluor", fluor, ndim=0))
-    return _solve_impl(layers, mu0, mu, dphi, alb, fbeam, fisot, fluor, nstr=nstr,
-                       n_modes=n_modes, n_moments=n_moments, surface=surface,
-                       corrections=corrections)
+    return (mu0, mu, dphi, alb, fbeam, fisot, fluor), statics
+
+
+@eqx.filter_jit
+def _solve_many(layers, *arrays, statics, surface, corrections):
+    return tuple(_solve_impl(layers, *arrays, **dict(st), surface=surface,
+                             corrections=corrections) for st in statics)
 
 
 @eqx.filter_jit

@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 from _pp_common import DATA, load_cases, rel_err
 
-from pmastro.planeparallel import Layers, layers_from_components, solve, solve_converged
+from pmastro.planeparallel import (Layers, layers_from_components, solve, solve_converged,
+                                   solve_ladder)
 from pmastro.planeparallel._cli import main
 
 pytestmark = pytest.mark.skipif(not jax.config.jax_enable_x64,
@@ -110,3 +111,19 @@ def test_solve_converged_arguments_and_moment_cap():
     sol, info = solve_converged(Layers(np.array([1.0]), np.array([0.9]), pmom=pm), **kw)
     assert info["nstr_tried"] == [16] and not info["converged"]
     assert np.all(np.isfinite(np.asarray(sol.toa_up_I)))
+
+
+def test_solve_ladder_checks_its_inputs():
+    # that it equals solve at each count: tests/test_auto.py (the choice solves its first
+    # rungs with it)
+    lay = _hg(0.5, 0.9, 1.0)
+    kw = dict(mu0=0.5, albedo=0.3, **GEOM)
+    with pytest.raises(ValueError, match="nstrs is empty"):
+        solve_ladder(lay, nstrs=(), **kw)
+    with pytest.raises(ValueError, match="too few phase moments"):
+        solve_ladder(Layers(np.array([1.0]), np.array([0.9]), pmom=np.ones((1, 5))),
+                     nstrs=(4, 6), **kw)
+    with pytest.raises(ValueError, match=r"nstr=5 is not allowed"):
+        solve_ladder(lay, nstrs=(4, 5), **kw)
+    with pytest.raises(ValueError, match=r"mu0=1.5 is not allowed"):
+        solve_ladder(lay, nstrs=(4,), **{**kw, "mu0": 1.5})

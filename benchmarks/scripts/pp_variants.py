@@ -48,17 +48,22 @@ def main():
                 setattr(S, k, v)
             jax.clear_caches()
 
-            def f(lay, m, al):
+            def f(lay, m, al, nstr=nstr):
                 return solve(lay, mu0=m, view_mu=VIEW_MU, view_dphi_deg=DPHI, albedo=al,
                              nstr=nstr)
 
             per = jax.vmap(f, in_axes=(None, 0, None))
             if grad:
-                g = jax.grad(lambda x, m, al: jnp.sum(jax.vmap(lambda mi: _scalar(f(x, mi, al)))(m)),
-                             argnums=(0, 2))
-                fn = lambda x, m, al: jax.lax.map(lambda t: g(t[0], m, t[1]), (x, al))
+                def total(x, m, al):
+                    return jnp.sum(jax.vmap(lambda mi: _scalar(f(x, mi, al)))(m))
+
+                one = jax.grad(total, argnums=(0, 2))
             else:
-                fn = lambda x, m, al: jax.lax.map(lambda t: per(t[0], m, t[1]), (x, al))
+                one = per
+
+            def fn(x, m, al, one=one):
+                return jax.lax.map(lambda t: one(t[0], m, t[1]), (x, al))
+
             fns[name] = jax.jit(fn).lower(xs, mu0s, alb).compile()
         for k, v in defaults.items():
             setattr(S, k, v)
@@ -68,7 +73,8 @@ def main():
             r = (np.concatenate([np.ravel(v) for v in jax.tree.leaves(out)]) if grad
                  else np.asarray(out.toa_up_reflectance))
             ref = r if ref is None else ref
-            print(f"nstr {nstr} {name}: max rel. diff of {'gradient' if grad else 'TOA reflectance'} from "
+            what = "gradient" if grad else "TOA reflectance"
+            print(f"nstr {nstr} {name}: max rel. diff of {what} from "
                   f"{next(iter(fns))}: {float(np.max(np.abs(r - ref) / np.abs(ref))):.1e}")
         ts = {k: [] for k in fns}
         for _ in range(11):

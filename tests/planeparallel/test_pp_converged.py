@@ -13,8 +13,13 @@ import numpy as np
 import pytest
 from _pp_common import DATA, load_cases, rel_err
 
-from pmastro.planeparallel import (Layers, layers_from_components, solve, solve_converged,
-                                   solve_ladder)
+from pmastro.planeparallel import (
+    Layers,
+    layers_from_components,
+    solve,
+    solve_converged,
+    solve_ladder,
+)
 from pmastro.planeparallel._cli import main
 
 pytestmark = pytest.mark.skipif(not jax.config.jax_enable_x64,

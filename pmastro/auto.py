@@ -547,6 +547,9 @@ def choose_planeparallel(layers, tolerance, *, nstrs=(4, 8, 16, 32, 64, 128), fi
     from .planeparallel import solve, solve_ladder
 
     tol = check_tolerance(tolerance)
+    if isinstance(first, bool) or not isinstance(first, int) or first < 1:
+        raise ValueError(f"first={first!r} is not allowed: the number of rungs solved in the "
+                         f"first call, an int >= 1.")
     target = SAFETY * tol
     t0 = time.perf_counter()
     sols = list(solve_ladder(layers, nstrs=nstrs[:first], **solve_kw))

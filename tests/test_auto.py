@@ -125,6 +125,12 @@ def test_auto_planeparallel_meets_tolerance_against_disort():
                                   np.asarray(solve(lay, nstr=n, **kw).toa_up_I))
 
 
+def test_planeparallel_choice_checks_first():
+    lay = object()  # rejected before any solve
+    with pytest.raises(ValueError, match="first=0 is not allowed"):
+        auto.choose_planeparallel(lay, 1e-2, first=0)
+
+
 @pytest.mark.parametrize("bad", [0.0, 1.0, -1e-3, float("nan"), "1e-2", True])
 def test_bad_tolerance_is_named(bad):
     with pytest.raises(ValueError, match="tolerance"):

@@ -52,6 +52,14 @@ class AbstractCamera(eqx.Module):
         v = (row + b) / self.height
         return self.ray(u, v)
 
+    def coverage(self, row, col):
+        """Fraction of the pixel's footprint where rays are valid, or None where every ray is
+        (the default). A camera with invalid regions returns it exactly, and its ``ray``
+        still returns a usable direction for invalid film positions (on the valid region's
+        edge), so a pixel is ``coverage x`` the mean over its valid samples (or over all,
+        where no sample is valid)."""
+        return None
+
 
 class Perspective(AbstractCamera):
     """Pinhole camera; ``fov_deg`` is the horizontal field of view (vertical follows the
@@ -129,7 +137,8 @@ class Fisheye(AbstractCamera):
     """Equidistant fisheye (all-sky): the angle from ``zenith`` grows linearly with the distance
     from the image centre, reaching ``fov_deg/2`` on the inscribed circle. Looking up from the
     ground with ``north`` toward the image top, east is to the image **left** (sky charts).
-    Pixels outside the circle are invalid (value 0)."""
+    Film positions outside the circle are invalid (radiance 0); a pixel on the rim is its
+    exact covered fraction (:meth:`coverage`) times the mean radiance of its valid part."""
 
     origin: jnp.ndarray
     zenith: jnp.ndarray
@@ -161,9 +170,39 @@ class Fisheye(AbstractCamera):
         x = 2 * u - 1  # image right
         y = (1 - 2 * v) * self.height / self.width  # image up
         r = jnp.sqrt(x * x + y * y)
-        theta = r * self.half_fov
+        theta = jnp.minimum(r, 1.0) * self.half_fov  # outside the circle: the ray on its rim
         phi = jnp.arctan2(y, x)
         # image right = west = -east, image up = north
         d = (jnp.sin(theta) * (jnp.cos(phi) * (-self.east) + jnp.sin(phi) * self.north)
              + jnp.cos(theta) * self.zenith)
         return self.origin, d, r <= 1.0
+
+    def coverage(self, row, col):
+        """Exact fraction of pixel (row, col) inside the image circle: pixels on the rim are
+        partly outside, where the radiance is 0 by definition. Area of the pixel's square
+        [x0, x1] x [y0, y1] (film units, side 2 / width) inside x^2 + y^2 <= 1, integrated
+        in x piecewise between the points where sqrt(1 - x^2) crosses y0 or y1, with the
+        antiderivative (x sqrt(1 - x^2) + asin x) / 2."""
+        dt = self.half_fov.dtype
+        h = 2.0 / self.width
+        x0 = jnp.asarray(col, dt) * h - 1.0
+        y1 = (1.0 - 2.0 * jnp.asarray(row, dt) / self.height) * self.height / self.width
+        x1, y0 = x0 + h, y1 - h
+        xb = jnp.stack([x0, x1, -1.0 + 0 * x0, 1.0 + 0 * x0]
+                       + [sg * jnp.sqrt(jnp.maximum(1.0 - y * y, 0.0))
+                          for y in (y0, y1) for sg in (-1.0, 1.0)])
+        xb = jnp.sort(jnp.clip(xb, x0, x1))
+        a, b = xb[:-1], xb[1:]
+        m = 0.5 * (a + b)
+        sm = jnp.sqrt(jnp.maximum(1.0 - m * m, 0.0))
+
+        def S(x):  # integral of sqrt(1 - x^2)
+            x = jnp.clip(x, -1.0, 1.0)
+            return 0.5 * (x * jnp.sqrt(jnp.maximum(1.0 - x * x, 0.0)) + jnp.arcsin(x))
+
+        ints = S(b) - S(a)
+        top = jnp.where(y1 < sm, y1 * (b - a), ints)  # integral of min(y1, s)
+        bot = jnp.where(y0 > -sm, y0 * (b - a), -ints)  # integral of max(y0, -s)
+        area = jnp.sum(jnp.where(jnp.minimum(y1, sm) > jnp.maximum(y0, -sm), top - bot, 0.0))
+        return jnp.clip(area / (h * h), 0.0, 1.0)
+

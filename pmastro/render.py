@@ -49,7 +49,9 @@ def focus_of(scene, camera):
 
 
 def pixel_radiance(scene, camera, integrator, prepared, row, col, key, spp: int, focus=None):
-    """Footprint-averaged radiance of one pixel.
+    """Footprint-averaged radiance of one pixel. Where the camera's valid region cuts the
+    pixel (the fisheye's circle: ``camera.coverage``), the exact covered fraction times the
+    mean over the valid samples, so that no sub-pixel sampling error comes from the cut.
 
     ``focus`` (film (col, row), for deterministic integrators with an even n x n = ``spp``,
     n >= 16): pixels within one pixel of it use the tensor product of :func:`_graded_1d` rules
@@ -78,10 +80,18 @@ def pixel_radiance(scene, camera, integrator, prepared, row, col, key, spp: int,
 
     def one(ab, k):
         o, d, valid = camera.pixel_ray(row, col, ab[0], ab[1])
-        L = integrator.radiance(scene, o, d, k, prepared)
-        return jnp.where(valid, L, 0.0)
+        return integrator.radiance(scene, o, d, k, prepared), valid
 
-    return jnp.tensordot(wts, jax.vmap(one)(offs, keys), axes=1)
+    L, valid = jax.vmap(one)(offs, keys)
+    cov = camera.coverage(row, col)
+    if cov is None:  # every ray valid
+        return jnp.tensordot(wts, L, axes=1)
+    # exact covered fraction x the mean over the valid samples (over all, on the edge of the
+    # valid region, where none is): the coverage then carries no sampling error
+    wv = jnp.where(valid, wts, 0.0)
+    sv = jnp.sum(wv)
+    w = jnp.where(sv > 0, wv / jnp.where(sv > 0, sv, 1.0), wts / jnp.sum(wts))
+    return cov * jnp.tensordot(w, L, axes=1)
 
 
 def render_image(scene, camera, integrator, *, spp: int = 1, key=None, checkpoint: bool = True):

@@ -232,13 +232,19 @@ def references():
                                float(np.linalg.norm(se) / np.linalg.norm(m)), {})
     # sky
     job = sky_job()
-    r = _cached("sky_single_32_v2", lambda: {"mean": render(
+    # (rim pixels weighted by their exact coverage of the image circle since 2026-12-18: the
+    # earlier references sky_single_32*, made without it, were removed)
+    _cached("sky_single_32_cov6", lambda: {"mean": render(
+        job.scene, job.camera, SingleScattering(1024, sampling="adaptive",
+                                                shadow=GaussLegendre(32)), spp=36,
+        pixel_batch=4)})  # for the own-error estimate of the next
+    r = _cached("sky_single_32_v3", lambda: {"mean": render(
         job.scene, job.camera, SingleScattering(1280, sampling="adaptive",
                                                 shadow=GaussLegendre(40)), spp=18 * 18,
         pixel_batch=2)})  # memory: 1280 x 40 shadow nodes per ray
     refs["sky"] = (r["mean"], "deterministic single scattering, 1280 adaptive nodes, 40 "
                    "Gauss-Legendre shadow nodes, 18 x 18 sub-pixel rays", 0.0,
-                   _vs_previous("sky_single_32", r["mean"], 6, 18))
+                   _vs_previous("sky_single_32_cov6", r["mean"], 6, 18))
     return refs
 
 
@@ -359,7 +365,8 @@ def _scene_camera(name):
 
 
 def transmittance_rows(quick):
-    """T of the camera rays (pixel centres) by every transmittance estimator."""
+    """T of the camera rays (pixel centres; valid ones: on the fisheye, inside its circle) by
+    every transmittance estimator."""
     import jax.numpy as jnp
 
     from ..transmittance import (
@@ -376,8 +383,10 @@ def transmittance_rows(quick):
         m = scene.medium
         rr, cc = (x.ravel() for x in np.meshgrid(np.arange(cam.height), np.arange(cam.width),
                                                  indexing="ij"))
-        o, d, _ = jax.vmap(lambda r, c, cam=cam: cam.pixel_ray(r, c, 0.5, 0.5))(jnp.asarray(rr),
-                                                                      jnp.asarray(cc))
+        o, d, ok = jax.vmap(lambda r, c, cam=cam: cam.pixel_ray(r, c, 0.5, 0.5))(
+            jnp.asarray(rr), jnp.asarray(cc))
+        ok = np.broadcast_to(np.asarray(ok), rr.shape)
+        o, d = o[ok], d[ok]
         ref_est = Exact() if m.has_exact_optical_depth else RayMarching(16384)
         tmax = 1e30 if scene.surface is None else 2e5
         T = lambda est, spp, o=o, d=d, m=m, tmax=tmax: jax.jit(jax.vmap(  # noqa: E731

@@ -188,7 +188,7 @@ class Fisheye(AbstractCamera):
         x0 = jnp.asarray(col, dt) * h - 1.0
         y1 = (1.0 - 2.0 * jnp.asarray(row, dt) / self.height) * self.height / self.width
         x1, y0 = x0 + h, y1 - h
-        xb = jnp.stack([x0, x1, -1.0 + 0 * x0, 1.0 + 0 * x0]
+        xb = jnp.stack([x0, x1, jnp.full_like(x0, -1.0), jnp.full_like(x0, 1.0)]
                        + [sg * jnp.sqrt(jnp.maximum(1.0 - y * y, 0.0))
                           for y in (y0, y1) for sg in (-1.0, 1.0)])
         xb = jnp.sort(jnp.clip(xb, x0, x1))

@@ -90,7 +90,7 @@ def pixel_radiance(scene, camera, integrator, prepared, row, col, key, spp: int,
     # valid region, where none is): the coverage then carries no sampling error
     wv = jnp.where(valid, wts, 0.0)
     sv = jnp.sum(wv)
-    w = jnp.where(sv > 0, wv / jnp.where(sv > 0, sv, 1.0), wts / jnp.sum(wts))
+    w = jnp.where(sv > 0, wv / jnp.where(sv > 0, sv, 1.0), wts)  # wts sum to 1
     return cov * jnp.tensordot(w, L, axes=1)
 
 

@@ -275,8 +275,8 @@ def solve_ladder(layers: Layers, *, nstrs: Sequence[int], n_moments: int | None 
     if not nstrs:
         raise ValueError("nstrs is empty; allowed: one or more even stream counts >= 4.")
     args, statics = _checked_inputs(layers, nstrs, None, n_moments, surface, **arrays)
-    return _solve_many(layers, *args, statics=tuple(tuple(st.items()) for st in statics),
-                       surface=surface, corrections=corrections)
+    return _solve_many(layers, *args, statics=tuple(statics), surface=surface,
+                       corrections=corrections)
 
 
 def _checked_inputs(layers, nstrs, n_modes, n_moments, surface, *, mu0, view_mu,
@@ -308,7 +308,7 @@ def _checked_inputs(layers, nstrs, n_modes, n_moments, surface, *, mu0, view_mu,
 
 @eqx.filter_jit
 def _solve_many(layers, *arrays, statics, surface, corrections):
-    return tuple(_solve_impl(layers, *arrays, **dict(st), surface=surface,
+    return tuple(_solve_impl(layers, *arrays, **st, surface=surface,
                              corrections=corrections) for st in statics)
 
 

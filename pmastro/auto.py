@@ -20,6 +20,10 @@ The rule, in four steps (each measured in ``benchmarks/RESULTS_report.md``):
    two exist); stop when sum_k d_k / (1 - r_k) <= ``safety x tolerance`` (``SAFETY`` = 0.5),
    else raise the setting with the largest error removed per predicted full-render second
    (prepare included: a finer light cache costs its whole volume once, whatever the pixels).
+   A setting that changes only ``prepare`` and not the cost of a pixel (the light cache) is
+   rendered at the rung above the ascent's base, which the pilot has built already to measure
+   d: its error is counted as that rung's, d r / (1 - r), so the pilot stops one build sooner
+   (measured on nebula-shell at 0.1: the 32^3 cache was built only to be thrown away).
    (Setting each knob alone from a cheap start fails: errors of different settings cancel,
    e.g. footprint against quadrature error near a point light.) Monte Carlo methods: the
    per-pixel variance from independent pilot passes gives
@@ -222,6 +226,9 @@ class _Family:
     make: object        # settings dict -> (integrator, spp)
     deterministic: bool = True
     reason: str = ""
+    # settings that change only ``prepare`` (built once per render, e.g. the light cache), not
+    # the cost of a pixel: the finest rung the pilot built is the one rendered (see _ladder_det)
+    prepare_only: tuple = ()
 
 
 def _members(medium):
@@ -298,7 +305,8 @@ def _families(scene, camera, orders, tol, probe):
                     s["steps"], sampling=sampling,
                     light_cache=s.get("light_cache"), shadow=RayMarching(
                         max(32, 2 * s.get("light_cache", 32)))), s["spp"]),
-                reason=why + f"; {sampling} nodes"))
+                reason=why + f"; {sampling} nodes",
+                prepare_only=("light_cache",) if "light_cache" in dims else ()))
         return fams
     why = f"all orders (albedo x tau = {ms_bound:.2g})"
     radiosity = _radiosity_family(scene, camera)
@@ -395,7 +403,8 @@ def _ladder_det(pilot, fam, tol, rows, cols, w, budget=float("inf")):
     at its top first (a ladder at its top counts with its last difference extrapolated,
     d r / (1 - r)) or the predicted time passes ``budget`` (the ascent only gets dearer). Times are
     predicted full-render seconds (prepare + every pixel), so a setting that refines the light
-    cache is charged its whole volume, not a per-pixel cost."""
+    cache is charged its whole volume, not a per-pixel cost. Settings in ``fam.prepare_only``
+    are returned one rung above the base (the rung the pilot built to measure their d)."""
     target = SAFETY * tol
     lad = fam.dims
     cache = {}
@@ -430,7 +439,10 @@ def _ladder_det(pilot, fam, tol, rows, cols, w, budget=float("inf")):
             img, t_up = run(up)
             d = _rel_l2(base, img, w)
             r = 0.5 if last[k] is None else float(np.clip(d / max(last[k], 1e-300), 0.25, 0.75))
-            est[k] = (d, d / (1.0 - r), max(t_up - t_base, 1e-9), r)
+            # a prepare-only setting is rendered at the rung above (built already, same cost
+            # per pixel): its error is that rung's, d r / (1 - r), not the base's, d / (1 - r)
+            e = d * r / (1.0 - r) if k in fam.prepare_only else d / (1.0 - r)
+            est[k] = (d, e, max(t_up - t_base, 1e-9), r)
         total = sum(e[1] for e in est.values())
         if len(est) < len(lad):  # a one-rung ladder: its error is unknown
             return None, total, float("inf")
@@ -448,8 +460,11 @@ def _ladder_det(pilot, fam, tol, rows, cols, w, budget=float("inf")):
                                                   for q, e in est.items()) + f" -> {k}")
         last[k], last_r[k] = est[k][0], est[k][3]
         levels[k] += 1
+    for k in fam.prepare_only:  # the rung above, already built by the pilot
+        if levels[k] + 1 < len(lad[k]):
+            levels[k] += 1
     chosen = {k: v[levels[k]] for k, v in lad.items()}
-    return chosen, total, t_base
+    return chosen, total, run(levels)[1]
 
 
 def _ladder_mc(pilot, fam, tol, rows, cols, w, passes=8):

@@ -243,9 +243,11 @@ class _FakePilot:
 
     def __init__(self, c):
         self.c, self.last_full_s = c, 0.0
+        self.b_built = []  # the rungs of "b" rendered
 
     def pixels(self, integ, spp, rows, cols, focus_spp=None):
         lv = integ
+        self.b_built.append(lv.get("b", 0))
         self.last_full_s = 1.0 + sum(lv.values())
         return np.array([[1.0 + sum(self.c[k] * 4.0 ** -lv[k] for k in lv)]]), 0.0
 
@@ -268,6 +270,26 @@ def test_ladder_top_counts_with_its_extrapolated_error():
     assert st is not None and err <= auto.SAFETY * 0.1
     st, err, secs = auto._ladder_det(pilot, _fake_family({"a": 3, "b": 6}), 1e-3, [0], [0], w)
     assert st is None and math.isinf(secs) and err > auto.SAFETY * 1e-3
+
+
+def test_a_prepare_only_setting_is_rendered_at_the_rung_the_pilot_built():
+    # "b" changes only prepare (a light cache): the pilot builds b's rung above the base to
+    # measure its difference, so the choice renders that rung, with that rung's error
+    # d r / (1 - r). Same choice as without the flag, one build fewer: without it the pilot
+    # builds the rung above the chosen one only to measure the chosen one's error
+    c = {"a": 0.08, "b": 0.64}
+    w = np.ones(1)
+    for tol in (0.1, 0.01):
+        fam = _fake_family({"a": 6, "b": 6})
+        p0 = _FakePilot(c)
+        st0, err0, secs0 = auto._ladder_det(p0, fam, tol, [0], [0], w)
+        fam.prepare_only = ("b",)
+        p1 = _FakePilot(c)
+        st1, err1, secs1 = auto._ladder_det(p1, fam, tol, [0], [0], w)
+        assert st1 == st0 and secs1 == secs0 == 1.0 + sum(st1.values())
+        assert err1 <= auto.SAFETY * tol
+        assert sum(c[k] * 4.0 ** -st1[k] for k in c) <= auto.SAFETY * tol  # the true error
+        assert max(p0.b_built) == st0["b"] + 1 and max(p1.b_built) == st1["b"]
 
 
 def test_a_ladder_at_its_top_is_never_climbed():

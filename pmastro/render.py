@@ -32,9 +32,19 @@ def _graded_1d(f, m, dtype):
     return x, w
 
 
+EMPTY_AT_LIGHT = 1e-3  # sigma_s round a light below this share of the medium's: no peak
+
+
 def focus_of(scene, camera):
-    """Film position (col, row) of the first point light that projects into the image (its
-    pixels hold the 1/r singularity of single scattering), or None."""
+    """Film position (col, row) of the first point light that projects into the image and
+    sits in scattering material (its pixels hold the 1/r singularity of single scattering),
+    or None.
+
+    A light in an empty cavity (sigma_s within a pixel footprint of it below
+    ``EMPTY_AT_LIGHT`` x the largest sigma_s found at 512 points of the medium's bounds) has
+    no such peak: the image is smooth there, and rays graded toward the light would only
+    crowd where nothing happens (measured on nebula-shell, whose star sits in a cavity with
+    density ~1e-15: `python benchmarks/scripts/focus_cavity.py`)."""
     from .lights import PointLight
 
     proj = getattr(camera, "project", None)
@@ -42,10 +52,43 @@ def focus_of(scene, camera):
         return None
     for li in scene.lights:
         if isinstance(li, PointLight):
-            p = proj(np.asarray(li.position))
+            pos = np.asarray(li.position, float)
+            p = proj(pos)
             if p is not None and 0 <= p[0] <= camera.width and 0 <= p[1] <= camera.height:
+                if _empty_round(scene, camera, pos, p):
+                    continue
                 return p
     return None
+
+
+def _empty_round(scene, camera, pos, film):
+    """Whether the medium has (next to) no scatterers within a pixel footprint of ``pos`` (the
+    pixels graded toward a focus are those within one pixel of it)."""
+    m = scene.medium
+    if m is None or not m.scatters or m.bounds is None:
+        return False
+    b = np.asarray(m.bounds, float)
+    if not np.all(np.isfinite(b)):
+        return False
+    col = int(np.clip(np.floor(film[0]), 0, camera.width - 1))
+    row = int(np.clip(np.floor(film[1]), 0, camera.height - 1))
+    far = b[0] + np.random.default_rng(0).random((512, 3)) * (b[1] - b[0])
+    dtype = camera.origin.dtype
+    s_near, s_far = (float(v) for v in _sigma_s_round(m, camera, jnp.asarray(pos, dtype), row,
+                                                      col, jnp.asarray(far, dtype)))
+    return s_far > 0 and s_near <= EMPTY_AT_LIGHT * s_far
+
+
+@eqx.filter_jit
+def _sigma_s_round(medium, camera, pos, row, col, far):
+    """(max sigma_s on a 5^3 lattice of half-width one pixel footprint round ``pos``, max
+    sigma_s at the points ``far``)."""
+    o, d0, _ = camera.pixel_ray(row, col, 0.0, 0.5)
+    _, d1, _ = camera.pixel_ray(row, col, 1.0, 0.5)
+    rho = jnp.linalg.norm(pos - o) * jnp.linalg.norm(d1 - d0)
+    g = jnp.linspace(-1.0, 1.0, 5, dtype=pos.dtype)
+    near = pos[None, :] + rho * jnp.stack(jnp.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
+    return jnp.max(jax.vmap(medium.sigma_s)(near)), jnp.max(jax.vmap(medium.sigma_s)(far))
 
 
 def pixel_radiance(scene, camera, integrator, prepared, row, col, key, spp: int, focus=None):

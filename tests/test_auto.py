@@ -76,6 +76,20 @@ def test_focus_changes_only_the_pixels_next_to_the_star_and_converges_faster():
     assert e[32][1] < e[32][0] / 1.5
 
 
+def test_no_focus_for_a_star_in_an_empty_cavity():
+    # a star in a cavity (density 4e-6 of the rim's at the centre, 5e-5 one pixel footprint
+    # away at 32 x 32) puts no 1/r peak in the image: no focus. The same shell with gas at the
+    # star has one, at the star's pixel corner
+    scene, cam = _shell_grid(32)
+    assert focus_of(scene, cam) is None
+    r = np.linalg.norm(np.stack(np.meshgrid(*[(np.arange(24) + 0.5) / 12 - 1] * 3,
+                                            indexing="ij"), -1), axis=-1)
+    dens = np.exp(-0.5 * ((r - 0.6) / 0.12) ** 2) + 0.05
+    filled = Scene(media.Grid(dens, BOX, sigma_t=6.0, albedo=0.8,
+                              phase=phase.HenyeyGreenstein(0.5)), PointLight([0, 0, 0.0], 10.0))
+    assert focus_of(filled, cam) == pytest.approx((16.0, 16.0))
+
+
 @pytest.mark.parametrize("tol", [1e-1, pytest.param(1e-2, marks=pytest.mark.slow),
                                  pytest.param(1e-3, marks=pytest.mark.slow)])
 def test_auto_single_scattering_meets_tolerance(tol):

@@ -90,6 +90,7 @@ def test_planeparallel_uses_no_lapack_call_but_eigh():
         assert "syevd" in name, name
 
 
+@pytest.mark.slow  # 20-95 s: keeps the default run under 15 min on 2 cores (README)
 @pytest.mark.parametrize("n", [33])
 def test_inverse_and_cholesky_in_a_loop_above_unroll_max(n):
     """Matrices larger than UNROLL_MAX take the fori_loop forms (compile time independent of

@@ -27,9 +27,9 @@ def grad_args():
             jnp.asarray(0.3))
 
 
-def main(path):
+def main(path, with_cases=True):
     with open(path, encoding="utf-8") as fh:
-        cases = json.load(fh)
+        cases = json.load(fh) if with_cases else []
     worst, where, nonfinite, dtypes = 0.0, None, [], set()
     for c in cases:
         inp = c["inputs"]
@@ -52,6 +52,7 @@ def main(path):
             lay = Layers([tau * 0.3, tau * 0.7], [1.0, 1.0], phase=phase)
             s = solve(lay, mu0=0.02, view_mu=[0.02, 0.1, 0.5, 1.0], view_dphi_deg=[0.0, 180.0],
                       nstr=16)
+            dtypes.add(str(s.toa_up_I.dtype))
             ok = all(np.all(np.isfinite(np.asarray(getattr(s, k)))) for k in KEYS)
             r_t = (float(s.toa_up) + float(s.boa_direct_down) + float(s.boa_diffuse_down)) / 0.02
             hard.append({"tau": tau, "finite": bool(ok), "energy": abs(r_t - 1.0)})
@@ -65,4 +66,4 @@ def main(path):
 
 if __name__ == "__main__":
     jax.config.update("jax_enable_x64", False)
-    main(sys.argv[1])
+    main(sys.argv[1], with_cases="--no-cases" not in sys.argv[2:])

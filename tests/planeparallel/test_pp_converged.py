@@ -53,6 +53,7 @@ def test_strongly_forward_layer_converges_where_fixed_32_streams_fail():
     assert _err(solve(lay, nstr=32, **kw), ref) > 2.0  # the old fixed default: > 2e-3
 
 
+@pytest.mark.slow  # 20-95 s: keeps the default run under 15 min on 2 cores (README)
 def test_reference_cases_through_cli_auto(tmp_path):
     """Two DISORT cases (HG g = 0.75 tau 8; Rayleigh) with the CLI's default stream choice:
     converged at 32 -> 64 and within the Must-show bar of DISORT at nstr 128 (far below it)."""

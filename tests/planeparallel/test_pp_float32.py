@@ -24,22 +24,30 @@ from _pp_common import DATA
 HERE = pathlib.Path(__file__).resolve().parent
 
 
-@pytest.fixture(scope="module")
-def f32():
+def _run(*flags):
     env = dict(os.environ, JAX_ENABLE_X64="0")
-    r = subprocess.run([sys.executable, str(HERE / "_float32_check.py"), str(DATA / "cases.json")],
-                       capture_output=True, text=True, timeout=900, env=env)
+    r = subprocess.run([sys.executable, str(HERE / "_float32_check.py"), str(DATA / "cases.json"),
+                        *flags], capture_output=True, text=True, timeout=900, env=env)
     assert r.returncode == 0, r.stderr[-3000:]
     return json.loads(r.stdout.strip().splitlines()[-1])
 
 
-def test_float32_reference_cases_finite_and_close(f32):
-    assert f32["dtypes"] == ["float32"]
-    assert f32["nonfinite"] == []
-    assert f32["worst"] < 2.5e-3, f32["where"]
+@pytest.fixture(scope="module")
+def f32():
+    """The hard cases and the gradient (the 69 reference cases: the slow test below)."""
+    return _run("--no-cases")
+
+
+@pytest.mark.slow  # 70-140 s (compilations): keeps the default run under 15 min (README)
+def test_float32_reference_cases_finite_and_close():
+    f = _run()
+    assert f["dtypes"] == ["float32"]
+    assert f["nonfinite"] == []
+    assert f["worst"] < 2.5e-3, f["where"]
 
 
 def test_float32_hard_cases(f32):
+    assert f32["dtypes"] == ["float32"]
     assert len(f32["hard"]) == 6
     for h in f32["hard"]:
         assert h["finite"], h

@@ -38,6 +38,7 @@ def test_gradients_match_finite_differences():
     check_grads(f, interior, order=1, modes=("rev",), eps=1e-5, atol=1e-6, rtol=1e-5)
 
 
+@pytest.mark.slow  # 20-95 s: keeps the default run under 15 min on 2 cores (README)
 def test_jacobian_each_input_by_central_differences():
     """Every output w.r.t. each scalar input (forward mode) vs explicit central differences."""
     f = jax.jit(lambda p: _outputs(p))
@@ -67,6 +68,7 @@ def test_gradient_at_ssa_one_is_one_sided_difference():
     np.testing.assert_allclose(g_ad, g_fd, rtol=1e-4)
 
 
+@pytest.mark.slow  # 20-95 s: keeps the default run under 15 min on 2 cores (README)
 def test_vmap_over_wavelength_like_batch():
     def one(tau):
         return _outputs((tau, PARAMS[1], PARAMS[2], PARAMS[3], PARAMS[4]))

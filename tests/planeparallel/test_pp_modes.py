@@ -9,6 +9,7 @@ Legendre series instead leaves the single scattering of the missing modes subtra
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from pmastro.phase import HenyeyGreenstein
 from pmastro.planeparallel import Layers, solve
@@ -28,6 +29,7 @@ def _solve(ssa, n_modes, nstr=16):
                  n_modes=n_modes)
 
 
+@pytest.mark.slow  # 20-95 s: keeps the default run under 15 min on 2 cores (README)
 def test_truncated_modes_keep_exact_single_scattering():
     """What the missing modes can hold is multiply scattered light only: the change from all 16
     modes to fewer must stay below the multiply scattered share |I - I_single| at every view
@@ -89,6 +91,7 @@ def test_mode_sum_of_truncated_phase_equals_legendre_series():
         np.testing.assert_allclose(np.asarray(y), np.asarray(x), rtol=1e-11, atol=1e-14)
 
 
+@pytest.mark.slow  # 20-95 s: keeps the default run under 15 min on 2 cores (README)
 def test_modes_in_chunks_equal_modes_at_once(monkeypatch):
     """Deep columns solve their modes in chunks of ``MODE_CHUNK`` (lax.map) instead of all at
     once (vmap), only for speed: forced on for this small column, with a mode count that leaves

@@ -21,6 +21,7 @@ def _solve(lay, mu0, albedo):
     return solve(lay, mu0=mu0, albedo=albedo, nstr=NSTR, **VIEW)
 
 
+@pytest.mark.slow  # 20-95 s: keeps the default run under 15 min on 2 cores (README)
 def test_vmap_over_mu0_equals_single_solves():
     """Earth-like 40 layers (thin conservative Rayleigh layers at the top: the case where the
     block elimination was ill conditioned), grazing to overhead sun."""

@@ -56,6 +56,7 @@ def test_s_top_equals_s_bottom_for_homogeneous_slab():
     np.testing.assert_allclose(sol.S_top, sol.S_bottom, rtol=1e-10)
 
 
+@pytest.mark.slow  # 20-95 s: keeps the default run under 15 min on 2 cores (README)
 def test_fisot_and_fluor_sources_by_linearity():
     c = CASES["d_earthlike_450nm"]
     lay = layers_from_components(c["inputs"]["layers"])

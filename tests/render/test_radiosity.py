@@ -97,6 +97,7 @@ def test_matches_path_tracer_on_homogeneous_cube():
     assert np.all(L4 - L1[:, 0] > tol), (L4, L1, tol)
 
 
+@pytest.mark.slow  # 20-95 s: keeps the default run under 15 min on 2 cores (README)
 def test_coarse_to_fine_error_within_discretisation_error():
     # a smooth heterogeneous ball: the two-level scheme's departure from all pairs at the same
     # cells is smaller than the discretisation error that all pairs predict (N vs N/2)

@@ -27,7 +27,9 @@ def grad_args():
             jnp.asarray(0.3))
 
 
-def main(path, with_cases=True):
+def main(path, with_cases=True, with_rest=True):
+    """``with_cases``: the DISORT reference cases; ``with_rest``: the hard cases and the
+    gradient (test_pp_float32.py runs the two parts in separate tests)."""
     with open(path, encoding="utf-8") as fh:
         cases = json.load(fh) if with_cases else []
     worst, where, nonfinite, dtypes = 0.0, None, [], set()
@@ -47,7 +49,7 @@ def main(path, with_cases=True):
                 worst, where = e, f"{c['id']} {k}"
     # hard cases: ssa = 1 exactly, mu0 = mu = 0.02, tau 50 and 1e-8
     hard = []
-    for phase in (Rayleigh(), HenyeyGreenstein(0.8)):
+    for phase in (Rayleigh(), HenyeyGreenstein(0.8)) if with_rest else ():
         for tau in (1e-8, 1.0, 50.0):
             lay = Layers([tau * 0.3, tau * 0.7], [1.0, 1.0], phase=phase)
             s = solve(lay, mu0=0.02, view_mu=[0.02, 0.1, 0.5, 1.0], view_dphi_deg=[0.0, 180.0],
@@ -57,7 +59,7 @@ def main(path, with_cases=True):
             r_t = (float(s.toa_up) + float(s.boa_direct_down) + float(s.boa_diffuse_down)) / 0.02
             hard.append({"tau": tau, "finite": bool(ok), "energy": abs(r_t - 1.0)})
 
-    grads = jax.grad(grad_loss, argnums=(0, 1, 2, 3))(*grad_args())
+    grads = jax.grad(grad_loss, argnums=(0, 1, 2, 3))(*grad_args()) if with_rest else ()
     grad_finite = all(bool(np.all(np.isfinite(np.asarray(g)))) for g in grads)
     print(json.dumps({"dtypes": sorted(dtypes), "worst": worst, "where": where,
                       "nonfinite": nonfinite, "hard": hard, "grad_finite": grad_finite,
@@ -66,4 +68,5 @@ def main(path, with_cases=True):
 
 if __name__ == "__main__":
     jax.config.update("jax_enable_x64", False)
-    main(sys.argv[1], with_cases="--no-cases" not in sys.argv[2:])
+    main(sys.argv[1], with_cases="--no-cases" not in sys.argv[2:],
+         with_rest="--cases-only" not in sys.argv[2:])

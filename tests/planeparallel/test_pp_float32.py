@@ -40,7 +40,7 @@ def f32():
 
 @pytest.mark.slow  # 70-140 s (compilations): keeps the default run under 15 min (README)
 def test_float32_reference_cases_finite_and_close():
-    f = _run()
+    f = _run("--cases-only")
     assert f["dtypes"] == ["float32"]
     assert f["nonfinite"] == []
     assert f["worst"] < 2.5e-3, f["where"]

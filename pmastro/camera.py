@@ -56,8 +56,15 @@ class AbstractCamera(eqx.Module):
         """Fraction of the pixel's footprint where rays are valid, or None where every ray is
         (the default). A camera with invalid regions returns it exactly, and its ``ray``
         still returns a usable direction for invalid film positions (on the valid region's
-        edge), so a pixel is ``coverage x`` the mean over its valid samples (or over all,
-        where no sample is valid)."""
+        edge), so a pixel is ``coverage x`` the mean over its valid part (the sub-pixel
+        rule moved there by :meth:`clip_offsets`)."""
+        return None
+
+    def clip_offsets(self, row, col, ab):
+        """Sub-pixel offsets ``ab`` [n, 2] moved into the pixel's valid part, and a weight per
+        offset (the length of the valid chord it was moved along), or None where every ray is
+        valid (the default). A camera with :meth:`coverage` implements it so that a rule on
+        the square stays a rule of the same order on the valid part."""
         return None
 
 
@@ -205,4 +212,41 @@ class Fisheye(AbstractCamera):
         bot = jnp.where(y0 > -sm, y0 * (b - a), -ints)  # integral of max(y0, -s)
         area = jnp.sum(jnp.where(jnp.minimum(y1, sm) > jnp.maximum(y0, -sm), top - bot, 0.0))
         return jnp.clip(area / (h * h), 0.0, 1.0)
+
+    def clip_offsets(self, row, col, ab):
+        """Sub-pixel offsets moved onto the part of the pixel inside the image circle.
+
+        The pixel's square is swept along the coordinate that crosses the rim less steeply
+        (film x where the rim is closer to horizontal at the pixel centre, y where it is closer
+        to vertical); on each line of the sweep the circle leaves one chord, [lo, hi] in pixel
+        units, and the offset's other coordinate t is moved to lo + t (hi - lo) with weight
+        hi - lo. For an interior pixel this is the identity with weight 1. A midpoint grid
+        then integrates the valid part to second order (the swept chord length has a kink, not
+        a jump, where the rim leaves the pixel), where the mean over the grid points that fall
+        inside is first order: its edge moves in steps of a cell, and radiance is steepest
+        at the horizon, on the rim (measured in tests/render/test_fisheye.py)."""
+        dt = self.half_fov.dtype
+        a, b = ab[:, 0], ab[:, 1]
+        W, H = self.width, self.height
+        col = jnp.asarray(col, dt)
+        row = jnp.asarray(row, dt)
+        # pixel centre in film units: x right, y up, the circle x^2 + y^2 <= 1
+        xc = 2 * (col + 0.5) / W - 1
+        yc = (1 - 2 * (row + 0.5) / H) * H / W
+        # sweep in y (a chord in x per line) where the rim is steep in x: |x| > |y|
+        x_chords = jnp.abs(xc) > jnp.abs(yc)
+        y = (1 - 2 * (row + b) / H) * H / W
+        s = jnp.sqrt(jnp.maximum(1.0 - y * y, 0.0))
+        x0 = 2 * col / W - 1
+        lo_a = jnp.clip((-s - x0) * W / 2, 0.0, 1.0)
+        hi_a = jnp.clip((s - x0) * W / 2, 0.0, 1.0)
+        x = 2 * (col + a) / W - 1
+        s = jnp.sqrt(jnp.maximum(1.0 - x * x, 0.0))
+        lo_b = jnp.clip((H - s * W) / 2 - row, 0.0, 1.0)
+        hi_b = jnp.clip((H + s * W) / 2 - row, 0.0, 1.0)
+        la = jnp.maximum(hi_a - lo_a, 0.0)
+        lb = jnp.maximum(hi_b - lo_b, 0.0)
+        na = jnp.where(x_chords, lo_a + a * la, a)
+        nb = jnp.where(x_chords, b, lo_b + b * lb)
+        return jnp.stack([na, nb], -1), jnp.where(x_chords, la, lb)
 

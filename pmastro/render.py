@@ -94,7 +94,9 @@ def _sigma_s_round(medium, camera, pos, row, col, far):
 def pixel_radiance(scene, camera, integrator, prepared, row, col, key, spp: int, focus=None):
     """Footprint-averaged radiance of one pixel. Where the camera's valid region cuts the
     pixel (the fisheye's circle: ``camera.coverage``), the exact covered fraction times the
-    mean over the valid samples, so that no sub-pixel sampling error comes from the cut.
+    mean over the valid part, with the sub-pixel rule moved onto that part
+    (``camera.clip_offsets``), so that the cut adds no sampling error and costs the rule
+    none of its order.
 
     ``focus`` (film (col, row), for deterministic integrators with an even n x n = ``spp``,
     n >= 16): pixels within one pixel of it use the tensor product of :func:`_graded_1d` rules
@@ -119,21 +121,23 @@ def pixel_radiance(scene, camera, integrator, prepared, row, col, key, spp: int,
         gw = (wa[:, None] * wb[None, :]).ravel()
         offs = jnp.where(near, jnp.stack([ga.ravel(), gb.ravel()], -1), offs)
         wts = jnp.where(near, gw, wts)
+    cov = camera.coverage(row, col)
+    if cov is not None:  # the rule moved onto the valid part (the fisheye's rim)
+        offs, chord = camera.clip_offsets(row, col, offs)
+        wts = wts * chord
     keys = jax.random.split(k_int, n_off)
 
     def one(ab, k):
         o, d, valid = camera.pixel_ray(row, col, ab[0], ab[1])
         return integrator.radiance(scene, o, d, k, prepared), valid
 
-    L, valid = jax.vmap(one)(offs, keys)
-    cov = camera.coverage(row, col)
+    L, _ = jax.vmap(one)(offs, keys)
     if cov is None:  # every ray valid
         return jnp.tensordot(wts, L, axes=1)
-    # exact covered fraction x the mean over the valid samples (over all, on the edge of the
-    # valid region, where none is): the coverage then carries no sampling error
-    wv = jnp.where(valid, wts, 0.0)
-    sv = jnp.sum(wv)
-    w = jnp.where(sv > 0, wv / jnp.where(sv > 0, sv, 1.0), wts)  # wts sum to 1
+    # exact covered fraction x the chord-weighted mean over the valid part (the coverage then
+    # carries no sampling error); a pixel with no valid part is 0 (cov = 0)
+    sv = jnp.sum(wts)
+    w = jnp.where(sv > 0, wts / jnp.where(sv > 0, sv, 1.0), 1.0 / n_off)
     return cov * jnp.tensordot(w, L, axes=1)
 
 

@@ -232,19 +232,20 @@ def references():
                                float(np.linalg.norm(se) / np.linalg.norm(m)), {})
     # sky
     job = sky_job()
-    # (rim pixels weighted by their exact coverage of the image circle since 2026-12-18: the
-    # earlier references sky_single_32*, made without it, were removed)
-    _cached("sky_single_32_cov6", lambda: {"mean": render(
+    # (rim pixels by the sub-pixel rule moved onto the image circle, camera.clip_offsets,
+    # since 2026-12-19; the earlier references sky_single_32_cov6 / _v3, made with the mean
+    # over the rays inside, first order at the rim, were removed)
+    _cached("sky_single_32_clip12", lambda: {"mean": render(
         job.scene, job.camera, SingleScattering(1024, sampling="adaptive",
-                                                shadow=GaussLegendre(32)), spp=36,
+                                                shadow=GaussLegendre(32)), spp=144,
         pixel_batch=4)})  # for the own-error estimate of the next
-    r = _cached("sky_single_32_v3", lambda: {"mean": render(
+    r = _cached("sky_single_32_clip18", lambda: {"mean": render(
         job.scene, job.camera, SingleScattering(1280, sampling="adaptive",
                                                 shadow=GaussLegendre(40)), spp=18 * 18,
         pixel_batch=2)})  # memory: 1280 x 40 shadow nodes per ray
     refs["sky"] = (r["mean"], "deterministic single scattering, 1280 adaptive nodes, 40 "
                    "Gauss-Legendre shadow nodes, 18 x 18 sub-pixel rays", 0.0,
-                   _vs_previous("sky_single_32_cov6", r["mean"], 6, 18))
+                   _vs_previous("sky_single_32_clip12", r["mean"], 12, 18))
     return refs
 
 

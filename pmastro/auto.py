@@ -29,12 +29,14 @@ The rule, in four steps (each measured in ``benchmarks/RESULTS_report.md``):
    per-pixel variance from independent pilot passes gives
    spp = MC_MARGIN sum var / (safety tol ||I||)^2 (MC_MARGIN = 4: heavy-tailed estimators,
    e.g. next-event estimation near a star, hide variance from a pilot).
-4. **Cost**: pilot seconds per pixel (compilation excluded, timed on compiled programs) x
-   pixels, plus the once-per-render ``prepare`` seconds; the cheapest candidate predicted to
-   meet the tolerance wins. If none does, a :class:`ToleranceError` names the best prediction.
-   ``prepare`` outputs (light caches, radiosity solutions) are kept by what they depend on, so
-   rungs that change only the camera-ray settings reuse them, and the chosen one is handed to
-   the render (``Choice.prepared``) instead of being built again.
+4. **Cost**: pilot seconds per pixel (compilation excluded, timed on compiled programs; a call
+   under ``PILOT_WARM`` on its second run, since the first carries milliseconds of one-time
+   setup) x pixels, plus the once-per-render ``prepare`` seconds; a rung up is charged at least
+   ``COST_FLOOR`` of the base's time, so that timing noise cannot make it free; the cheapest
+   candidate predicted to meet the tolerance wins. If none does, a :class:`ToleranceError` names
+   the best prediction. ``prepare`` outputs (light caches, radiosity solutions) are kept by what
+   they depend on, so rungs that change only the camera-ray settings reuse them, and the chosen
+   one is handed to the render (``Choice.prepared``) instead of being built again.
 
 Nodes: in a medium with closed-form optical depth and one point light inside, equiangular
 nodes (the 1/r^2 of rays passing near the star); in a grid, uniform ones, because the camera
@@ -65,6 +67,8 @@ from .transmittance import GaussLegendre, RayMarching
 SAFETY = 0.5
 TRACE = False  # print the greedy ascent (diagnostics)
 MC_MARGIN = 4.0
+COST_FLOOR = 0.1  # the least a rung up is charged, as a share of the base's time
+PILOT_WARM = 0.05  # a pilot call shorter than this (s) is timed on a second run
 
 
 class ToleranceError(ValueError):
@@ -186,10 +190,20 @@ class _Pilot:
         out = np.asarray(jax.block_until_ready(comp(*args)))
         t2 = time.perf_counter()
         self.compile_s += t1 - t0
-        self.run_s += t2 - t1
-        self.last_full_s = (t2 - t1) * self.camera.height * self.camera.width / len(rows)
-        self._memo[memo] = (out, t2 - t1)
-        return out, t2 - t1
+        dt = t2 - t1
+        if dt < PILOT_WARM:
+            # the first run of a compiled program carries 2-10 ms of one-time setup (measured
+            # on the sky's pilot: 11 ms, then 1.0, 0.8, 0.8 ms), which made cheap rungs look
+            # dear and dear ones free: it is counted with the compilation, and the program
+            # timed on a second run
+            self.compile_s += dt
+            t1 = time.perf_counter()
+            jax.block_until_ready(comp(*args))
+            dt = time.perf_counter() - t1
+        self.run_s += dt
+        self.last_full_s = dt * self.camera.height * self.camera.width / len(rows)
+        self._memo[memo] = (out, dt)
+        return out, dt
 
 
 def _pilot_sample(preview, m, seed=0):
@@ -442,7 +456,11 @@ def _ladder_det(pilot, fam, tol, rows, cols, w, budget=float("inf")):
             # a prepare-only setting is rendered at the rung above (built already, same cost
             # per pixel): its error is that rung's, d r / (1 - r), not the base's, d / (1 - r)
             e = d * r / (1.0 - r) if k in fam.prepare_only else d / (1.0 - r)
-            est[k] = (d, e, max(t_up - t_base, 1e-9), r)
+            # a rung costs at least COST_FLOOR of the base: a rung timed as free (its
+            # difference <= 0, timing noise) was climbed on any gain, however small, making
+            # every later rung dearer (the sky's shadow nodes raised to 32, where the next rung
+            # changed the image by 1e-14)
+            est[k] = (d, e, max(t_up - t_base, COST_FLOOR * t_base), r)
         total = sum(e[1] for e in est.values())
         if len(est) < len(lad):  # a one-rung ladder: its error is unknown
             return None, total, float("inf")
@@ -502,10 +520,10 @@ def choose(scene, camera, tolerance, *, orders="all", pilot_pixels: int = 64, ke
     probe = _probe(scene, camera)
     fams = _families(scene, camera, orders, tol, probe)
     pilot = _Pilot(scene, camera, key)
-    # preview at cheap settings (Monte Carlo at 4 spp if a candidate), for the pilot weights
+    # preview at the cheapest settings (Monte Carlo at 4 spp if a candidate), for the pilot
+    # weights only (its 1024-pixel render at 32 nodes had been most of the sky's pilot at 0.1)
     f0 = next((f for f in fams if not f.deterministic), fams[0])
-    integ0, spp0 = f0.make({k: v[min(2, len(v) - 1)] if k == "steps" else v[0]
-                            for k, v in f0.dims.items()})
+    integ0, spp0 = f0.make({k: v[0] for k, v in f0.dims.items()})
     H, W = camera.height, camera.width
     rr, cc = (x.ravel() for x in np.meshgrid(np.arange(H), np.arange(W), indexing="ij"))
     prev, _ = pilot.pixels(integ0, spp0 if f0.deterministic else 4, rr, cc)

@@ -314,3 +314,23 @@ def test_a_ladder_at_its_top_is_never_climbed():
     st, err, secs = auto._ladder_det(pilot, _fake_family({"a": 2, "b": 4}), 1e-3, [0], [0],
                                      np.ones(1))
     assert st is None and math.isinf(secs) and err > auto.SAFETY * 1e-3
+
+
+class _FreeRungPilot(_FakePilot):
+    """As _FakePilot, but raising "s" is timed as slightly cheaper (timing noise)."""
+
+    def pixels(self, integ, spp, rows, cols, focus_spp=None):
+        out = super().pixels(integ, spp, rows, cols, focus_spp)
+        self.last_full_s = 1.0 + integ["a"] - 1e-3 * integ["s"]
+        return out
+
+
+def test_a_rung_timed_as_free_is_not_climbed_on_a_negligible_gain():
+    # "s" is converged (error 1e-11) and its rung is timed as free: before COST_FLOOR its
+    # gain per second, 1e-11 / 1e-9, beat a's real one, 0.03 / 1 s, and the ascent climbed s
+    # to its top first (the sky's shadow nodes, where every later rung then cost more)
+    pilot = _FreeRungPilot({"a": 0.5, "s": 1e-11})
+    st, err, secs = auto._ladder_det(pilot, _fake_family({"a": 8, "s": 6}), 1e-2, [0], [0],
+                                     np.ones(1))
+    assert st is not None and err <= auto.SAFETY * 1e-2
+    assert st["s"] == 0, st

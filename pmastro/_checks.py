@@ -67,33 +67,47 @@ def _check(name: str, x, bad, allowed: str):
     return x
 
 
+def _v(x):
+    """The values to test: ``x`` itself inside a trace, else a NumPy view of it (each eager
+    jnp comparison is an XLA dispatch, ~50-80 us: the checks of one plane-parallel solve
+    took 1.5 ms of its 3.1 ms)."""
+    return x if _is_traced(x) else np.asarray(x)
+
+
 def check_finite(name: str, x):
-    return _check(name, x, ~jnp.isfinite(x), "values must be finite (no NaN or inf)")
+    v = _v(x)
+    return _check(name, x, ~(jnp if _is_traced(v) else np).isfinite(v),
+                  "values must be finite (no NaN or inf)")
 
 
 def check_nonnegative(name: str, x):
     x = check_finite(name, x)
-    return _check(name, x, x < 0, "must be >= 0")
+    v = _v(x)
+    return _check(name, x, v < 0, "must be >= 0")
 
 
 def check_positive(name: str, x):
     x = check_finite(name, x)
-    return _check(name, x, x <= 0, "must be > 0")
+    v = _v(x)
+    return _check(name, x, v <= 0, "must be > 0")
 
 
 def check_open_range(name: str, x, lo: float, hi: float):
     x = check_finite(name, x)
-    return _check(name, x, (x <= lo) | (x >= hi), f"must lie in the open interval ({lo}, {hi})")
+    v = _v(x)
+    return _check(name, x, (v <= lo) | (v >= hi), f"must lie in the open interval ({lo}, {hi})")
 
 
 def check_closed_range(name: str, x, lo: float, hi: float):
     x = check_finite(name, x)
-    return _check(name, x, (x < lo) | (x > hi), f"must lie in the closed interval [{lo}, {hi}]")
+    v = _v(x)
+    return _check(name, x, (v < lo) | (v > hi), f"must lie in the closed interval [{lo}, {hi}]")
 
 
 def check_half_open_range(name: str, x, lo: float, hi: float):
     x = check_finite(name, x)
-    return _check(name, x, (x < lo) | (x >= hi), f"must lie in [{lo}, {hi})")
+    v = _v(x)
+    return _check(name, x, (v < lo) | (v >= hi), f"must lie in [{lo}, {hi})")
 
 
 def check_bounds(name: str, bounds):

@@ -16,8 +16,12 @@ The rule, in four steps (each measured in ``benchmarks/RESULTS_report.md``):
 3. **Settings** (deterministic methods): every error-controlling setting has a ladder of values
    (about 2x cost per rung). From the cheapest rungs, greedy ascent on the pilot pixels: for
    each setting, d_k = ||I - I(setting k one rung up)|| / ||I(...)||, inflated by 1 / (1 - r_k)
-   (r_k the ratio of that setting's successive differences, clipped to [0.25, 0.75]; 0.5 until
-   two exist); stop when sum_k d_k / (1 - r_k) <= ``safety x tolerance`` (``SAFETY`` = 0.5),
+   (r_k the error ratio of the rung: the order p of errors ~ h^p that fits the setting's last
+   two differences on its own resolution h -- 1 / nodes, 1 / rays per side -- gives
+   r_k = (h_up / h)^p, clipped to [0.25, 0.75]; first order until two differences exist. On
+   a doubling ladder r_k is the ratio of the differences; the sub-pixel ladder's steps are
+   not constant, n = 4, 6, 8, 12, ... rays per side); stop when
+   sum_k d_k / (1 - r_k) <= ``safety x tolerance`` (``SAFETY`` = 0.5),
    else raise the setting with the largest error removed per predicted full-render second
    (prepare included: a finer light cache costs its whole volume once, whatever the pixels).
    A setting that changes only ``prepare`` and not the cost of a pixel (the light cache) is
@@ -411,6 +415,50 @@ def _probe(scene, camera):
             "focus": focus_of(scene, camera) is not None}
 
 
+def _scale(setting, values):
+    """A ladder's resolution h per rung, on which its error is taken to fall as h^p: 1 / the
+    rays per side for sub-pixel counts (n x n ladders), 1 / the count for nodes, shadow
+    nodes, light-cache and radiosity cells; 2^-rung otherwise (photon levels)."""
+    v = np.asarray(values, float)
+    if setting in ("spp", "focus_spp"):
+        return 1.0 / np.sqrt(v)
+    if setting in ("steps", "shadow", "light_cache", "cells"):
+        return 1.0 / v
+    return 2.0 ** -np.arange(v.size)
+
+
+P_FIRST = 1.0  # the order assumed while a ladder has one difference (first order)
+
+
+def _rung_ratio(h, i, d, d_prev):
+    """The error ratio e(i + 1) / e(i) of rung i of a ladder with resolutions h, from its
+    difference d = ||I_i - I_{i+1}|| and the one below, d_prev (None: P_FIRST), for errors
+    ~ h^p: d / d_prev = x1^p (1 - x2^p) / (1 - x1^p), x1 = h_i / h_{i-1}, x2 = h_{i+1} / h_i,
+    solved for p by bisection in [0.1, 16]; the ratio x2^p. On a ladder of constant step
+    x1 = x2 this is d / d_prev itself; on the n x n sub-pixel ladder (n = 4, 6, 8, 12, ...) the
+    plain ratio of differences would be x1^p (1 - x2^p) / (1 - x1^p), e.g. 0.35 for second
+    order from n = 4 -> 6 -> 8 where the errors fall by 0.56, and the error of rung i, d /
+    (1 - ratio), 1.5x too small."""
+    x2 = h[i + 1] / h[i]
+    if d_prev is None:
+        return float(x2**P_FIRST)
+    x1 = h[i] / h[i - 1]
+    q = d / max(d_prev, 1e-300)
+
+    def qp(p):
+        return x1**p * (1 - x2**p) / (1 - x1**p)
+
+    lo, hi = 0.1, 16.0  # q falls with p
+    if q >= qp(lo):
+        return float(x2**lo)
+    if q <= qp(hi):
+        return float(x2**hi)
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if qp(mid) > q else (lo, mid)
+    return float(x2 ** (0.5 * (lo + hi)))
+
+
 def _ladder_det(pilot, fam, tol, rows, cols, w, budget=float("inf")):
     """Greedy ascent over the settings' ladders on the pilot pixels; returns (settings,
     predicted error, predicted seconds), or (None, error estimate, inf) when every ladder is
@@ -421,6 +469,7 @@ def _ladder_det(pilot, fam, tol, rows, cols, w, budget=float("inf")):
     are returned one rung above the base (the rung the pilot built to measure their d)."""
     target = SAFETY * tol
     lad = fam.dims
+    scale = {k: _scale(k, v) for k, v in lad.items()}
     cache = {}
 
     def run(levels):
@@ -452,7 +501,7 @@ def _ladder_det(pilot, fam, tol, rows, cols, w, budget=float("inf")):
             up[k] += 1
             img, t_up = run(up)
             d = _rel_l2(base, img, w)
-            r = 0.5 if last[k] is None else float(np.clip(d / max(last[k], 1e-300), 0.25, 0.75))
+            r = float(np.clip(_rung_ratio(scale[k], levels[k], d, last[k]), 0.25, 0.75))
             # a prepare-only setting is rendered at the rung above (built already, same cost
             # per pixel): its error is that rung's, d r / (1 - r), not the base's, d / (1 - r)
             e = d * r / (1.0 - r) if k in fam.prepare_only else d / (1.0 - r)

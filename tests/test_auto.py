@@ -334,3 +334,29 @@ def test_a_rung_timed_as_free_is_not_climbed_on_a_negligible_gain():
                                      np.ones(1))
     assert st is not None and err <= auto.SAFETY * 1e-2
     assert st["s"] == 0, st
+
+
+def test_rung_ratio_on_the_ladders_own_scale():
+    # doubling ladder: the ratio of the differences itself
+    h = auto._scale("steps", [8, 16, 32, 64])
+    assert auto._rung_ratio(h, 2, 0.03, 0.12) == pytest.approx(0.25, rel=1e-9)
+    assert auto._rung_ratio(h, 1, 0.1, None) == pytest.approx(0.5)  # first order at first
+    # n x n sub-pixel ladder (n = 1, 2, 4, 6, 8, 12, 16), errors exactly C / n^2: the ratio
+    # recovers the true error ratio, and d / (1 - r) the true error, at every rung
+    spp = [1, 4, 16, 36, 64, 144, 256]
+    n = np.sqrt(spp)
+    e = 0.3 / n**2
+    h = auto._scale("spp", spp)
+    for i in range(1, len(spp) - 1):
+        d, d_prev = e[i] - e[i + 1], e[i - 1] - e[i]
+        r = auto._rung_ratio(h, i, d, d_prev)
+        assert r == pytest.approx(e[i + 1] / e[i], rel=1e-6), i
+        assert d / (1 - r) == pytest.approx(e[i], rel=1e-6)
+    # the plain ratio of differences on the step n = 4 -> 6 -> 8 (i = 3): 0.35, and the error
+    # 1.5x too small -- what the ascent used before
+    i = 3
+    q = (e[i] - e[i + 1]) / (e[i - 1] - e[i])
+    assert (e[i] - e[i + 1]) / (1 - q) < 0.7 * e[i]
+    # a difference that grew (no convergence yet): the slowest order, ratio near 1 (clipped
+    # to 0.75 by the ascent)
+    assert auto._rung_ratio(h, 3, 2e-3, 1e-3) > 0.95

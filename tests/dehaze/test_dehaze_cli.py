@@ -27,6 +27,7 @@ def s2_crop(tmp_path):
     return d / "toa.tif"
 
 
+@pytest.mark.slow  # ~46 s; moved 2026-12-19 to keep the default run under 15 min on 2 cores
 def test_end_to_end_small_crop(s2_crop, tmp_path, capsys):
     out = tmp_path / "out" / "sr.tif"
     out.parent.mkdir()

@@ -133,6 +133,7 @@ def _run_until_pass(args, ckpt, sig, at_least):
     return p.returncode, done, err
 
 
+@pytest.mark.slow  # ~43 s; moved 2026-12-19 to keep the default run under 15 min on 2 cores
 def test_render_kill_and_resume_equals_uninterrupted(tmp_path):
     """SIGTERM (clean stop) and SIGKILL (a crash) mid-render, then --resume: the image equals an
     uninterrupted render with the same seed, bit for bit (no lost or repeated pass)."""

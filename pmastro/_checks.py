@@ -74,40 +74,42 @@ def _v(x):
     return x if _is_traced(x) else np.asarray(x)
 
 
+def _finite(name, x, v):
+    bad = ~jnp.isfinite(v) if _is_traced(v) else ~np.isfinite(v)
+    return _check(name, x, bad, "values must be finite (no NaN or inf)")
+
+
 def check_finite(name: str, x):
+    return _finite(name, x, _v(x))
+
+
+def _in_range(name, x, bad_of, allowed):
+    """Finite, then ``bad_of(values)`` false everywhere; one view of ``x`` for both."""
     v = _v(x)
-    return _check(name, x, ~(jnp if _is_traced(v) else np).isfinite(v),
-                  "values must be finite (no NaN or inf)")
+    x = _finite(name, x, v)
+    return _check(name, x, bad_of(v), allowed)
 
 
 def check_nonnegative(name: str, x):
-    x = check_finite(name, x)
-    v = _v(x)
-    return _check(name, x, v < 0, "must be >= 0")
+    return _in_range(name, x, lambda v: v < 0, "must be >= 0")
 
 
 def check_positive(name: str, x):
-    x = check_finite(name, x)
-    v = _v(x)
-    return _check(name, x, v <= 0, "must be > 0")
+    return _in_range(name, x, lambda v: v <= 0, "must be > 0")
 
 
 def check_open_range(name: str, x, lo: float, hi: float):
-    x = check_finite(name, x)
-    v = _v(x)
-    return _check(name, x, (v <= lo) | (v >= hi), f"must lie in the open interval ({lo}, {hi})")
+    return _in_range(name, x, lambda v: (v <= lo) | (v >= hi),
+                     f"must lie in the open interval ({lo}, {hi})")
 
 
 def check_closed_range(name: str, x, lo: float, hi: float):
-    x = check_finite(name, x)
-    v = _v(x)
-    return _check(name, x, (v < lo) | (v > hi), f"must lie in the closed interval [{lo}, {hi}]")
+    return _in_range(name, x, lambda v: (v < lo) | (v > hi),
+                     f"must lie in the closed interval [{lo}, {hi}]")
 
 
 def check_half_open_range(name: str, x, lo: float, hi: float):
-    x = check_finite(name, x)
-    v = _v(x)
-    return _check(name, x, (v < lo) | (v >= hi), f"must lie in [{lo}, {hi})")
+    return _in_range(name, x, lambda v: (v < lo) | (v >= hi), f"must lie in [{lo}, {hi})")
 
 
 def check_bounds(name: str, bounds):

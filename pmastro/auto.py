@@ -196,10 +196,10 @@ class _Pilot:
         self.compile_s += t1 - t0
         dt = t2 - t1
         if dt < PILOT_WARM:
-            # the first run of a compiled program carries 2-10 ms of one-time setup (measured
-            # on the sky's pilot: 11 ms, then 1.0, 0.8, 0.8 ms), which made cheap rungs look
-            # dear and dear ones free: it is counted with the compilation, and the program
-            # timed on a second run
+            # the first run of a compiled program carries 2-13 ms of one-time setup (the sky's
+            # pilot: 11 ms, then 1.0, 0.8, 0.8 ms; benchmarks/scripts/pilot_first_run.py), which
+            # made cheap rungs look dear and dear ones free: it is counted with the
+            # compilation, and the program timed on a second run
             self.compile_s += dt
             t1 = time.perf_counter()
             jax.block_until_ready(comp(*args))

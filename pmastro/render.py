@@ -127,11 +127,11 @@ def pixel_radiance(scene, camera, integrator, prepared, row, col, key, spp: int,
         wts = wts * chord
     keys = jax.random.split(k_int, n_off)
 
-    def one(ab, k):
-        o, d, valid = camera.pixel_ray(row, col, ab[0], ab[1])
-        return integrator.radiance(scene, o, d, k, prepared), valid
+    def one(ab, k):  # the offsets lie in the valid part (clip_offsets): no validity mask
+        o, d, _ = camera.pixel_ray(row, col, ab[0], ab[1])
+        return integrator.radiance(scene, o, d, k, prepared)
 
-    L, _ = jax.vmap(one)(offs, keys)
+    L = jax.vmap(one)(offs, keys)
     if cov is None:  # every ray valid
         return jnp.tensordot(wts, L, axes=1)
     # exact covered fraction x the chord-weighted mean over the valid part (the coverage then

@@ -1,6 +1,7 @@
 """The first run of a compiled pilot program against the next five (milliseconds), on 64
 pixels of the report sky, for a few rungs of auto's single-scattering ladders: why
-``auto._Pilot`` times a short call on its second run.
+``auto._Pilot`` times a short call on its second run. Then the seconds of auto's full-image
+preview (1024 pixels, 4 shadow nodes, 1 ray) at 8 and at 32 camera nodes, twice each.
 
     python benchmarks/scripts/pilot_first_run.py
 """
@@ -13,6 +14,7 @@ import numpy as np
 
 jax.config.update("jax_enable_x64", True)
 
+from pmastro import auto  # noqa: E402
 from pmastro.bench import report  # noqa: E402
 from pmastro.integrators import SingleScattering  # noqa: E402
 from pmastro.render import pixel_radiance  # noqa: E402
@@ -41,6 +43,13 @@ def main():
             jax.block_until_ready(comp(*args))
             ts.append(time.perf_counter() - t)
         print(f"{steps} {sh} {spp} | " + " ".join(f"{x * 1e3:.2f}" for x in ts))
+    rr, cc = (x.ravel() for x in np.meshgrid(np.arange(cam.height), np.arange(cam.width),
+                                             indexing="ij"))
+    for _ in range(2):
+        for steps in (8, 32):
+            p = auto._Pilot(scene, cam, jax.random.key(0))
+            integ = SingleScattering(steps, sampling="adaptive", shadow=GaussLegendre(4))
+            print(f"preview at {steps} nodes: {p.pixels(integ, 1, rr, cc)[1]:.4f} s")
 
 
 if __name__ == "__main__":

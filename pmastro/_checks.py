@@ -58,6 +58,42 @@ def as_float_array(name: str, x, *, ndim: int | tuple[int, ...] | None = None):
     return arr
 
 
+def as_float_host(name: str, x, *, ndim: int | tuple[int, ...] | None = None,
+                  weak_dtype=None):
+    """As :func:`as_float_array`, but a concrete value stays a NumPy array (of the dtype JAX
+    would give it) instead of becoming a device array by an eager conversion (~65-90 us each:
+    seven of them were ~0.5 ms of a one-layer plane-parallel solve); for inputs that go
+    straight into a jitted function, which takes NumPy arrays as they are. A traced value is
+    returned by :func:`as_float_array`. NumPy has no weak types: a Python scalar, which JAX
+    would make a weakly typed array that takes the dtype of what it meets, gets
+    ``weak_dtype`` (e.g. the float32 of a float32 column; default: JAX's default float)."""
+    if _is_traced(x) or isinstance(x, jax.Array):
+        return as_float_array(name, x, ndim=ndim)
+    if isinstance(x, (str, bytes)):
+        raise TypeError(f"{name} must be a number or an array of numbers, got {x!r}.")
+    try:
+        a = np.asarray(x)
+    except Exception as e:  # pragma: no cover - exotic inputs
+        raise TypeError(f"{name} must be numeric, got {type(x).__name__}.") from e
+    if a.dtype == object or not (np.issubdtype(a.dtype, np.number) or a.dtype == bool):
+        raise TypeError(f"{name} must be numeric, got {x!r}.")
+    if (isinstance(x, (int, float)) and not isinstance(x, (bool, np.generic))
+            and weak_dtype is not None):
+        a = np.asarray(x, weak_dtype)
+    elif np.issubdtype(a.dtype, np.floating):
+        a = np.asarray(a, jax.dtypes.canonicalize_dtype(a.dtype))
+    else:
+        return as_float_array(name, x, ndim=ndim)  # integer, bool, complex arrays: as before
+    if ndim is not None:
+        allowed = (ndim,) if isinstance(ndim, int) else ndim
+        if a.ndim not in allowed:
+            raise ValueError(
+                f"{name} must be {' or '.join(f'{d}-D' for d in allowed)}, "
+                f"got shape {tuple(a.shape)}."
+            )
+    return a
+
+
 def _check(name: str, x, bad, allowed: str):
     if _is_traced(x) or _is_traced(bad):
         return eqx.error_if(x, bad, f"{name} is outside the allowed range: {allowed}.")

@@ -30,7 +30,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._checks import as_float_array, check_closed_range, check_finite, check_nonnegative
+from .._checks import (
+    as_float_array,
+    as_float_host,
+    check_closed_range,
+    check_finite,
+    check_nonnegative,
+)
 from ..phase import AbstractPhaseFunction, Isotropic, Rayleigh
 from ._math import legendre, safe_sqrt
 from ._solver import solve_column
@@ -193,8 +199,8 @@ def _check_static(nstr, n_modes, n_moments):
                          f"chi_nstr).")
 
 
-def _check_view_mu(view_mu):
-    mu = as_float_array("view_mu", view_mu, ndim=1)
+def _check_view_mu(view_mu, weak_dtype=None):
+    mu = as_float_host("view_mu", view_mu, ndim=1, weak_dtype=weak_dtype)
     if mu.shape[0] == 0:
         raise ValueError("view_mu is empty; allowed: at least one cosine in (0, 1].")
     mu = check_finite("view_mu", mu)
@@ -216,8 +222,8 @@ def _check_view_mu(view_mu):
     return mu
 
 
-def _check_mu0(mu0):
-    m = as_float_array("mu0", mu0, ndim=0)
+def _check_mu0(mu0, weak_dtype=None):
+    m = as_float_host("mu0", mu0, ndim=0, weak_dtype=weak_dtype)
     m = check_finite("mu0", m)
     if _is_traced(m):
         return eqx.error_if(m, (m <= 0) | (m > 1), "mu0 must lie in (0, 1].")
@@ -296,13 +302,20 @@ def _checked_inputs(layers, nstrs, n_modes, n_moments, surface, *, mu0, view_mu,
         _check_static(nstr, n_modes, nm)
         statics.append(dict(nstr=nstr, n_moments=nm, n_modes=layers.default_n_modes(nstr)
                             if n_modes is None else n_modes))
-    mu0 = _check_mu0(mu0)
-    mu = _check_view_mu(view_mu)
-    dphi = check_finite("view_dphi_deg", as_float_array("view_dphi_deg", view_dphi_deg, ndim=1))
-    alb = check_closed_range("albedo", as_float_array("albedo", albedo, ndim=0), 0.0, 1.0)
-    fbeam = check_nonnegative("fbeam", as_float_array("fbeam", fbeam, ndim=0))
-    fisot = check_nonnegative("fisot", as_float_array("fisot", fisot, ndim=0))
-    fluor = check_nonnegative("fluor", as_float_array("fluor", fluor, ndim=0))
+    # concrete inputs stay NumPy arrays (the jitted solve takes them as they are); a Python
+    # scalar gets the column's dtype, as the weakly typed array JAX made of it did
+    wd = layers.tau.dtype
+
+    def host(name, x, ndim):
+        return as_float_host(name, x, ndim=ndim, weak_dtype=wd)
+
+    mu0 = _check_mu0(mu0, wd)
+    mu = _check_view_mu(view_mu, wd)
+    dphi = check_finite("view_dphi_deg", host("view_dphi_deg", view_dphi_deg, 1))
+    alb = check_closed_range("albedo", host("albedo", albedo, 0), 0.0, 1.0)
+    fbeam = check_nonnegative("fbeam", host("fbeam", fbeam, 0))
+    fisot = check_nonnegative("fisot", host("fisot", fisot, 0))
+    fluor = check_nonnegative("fluor", host("fluor", fluor, 0))
     return (mu0, mu, dphi, alb, fbeam, fisot, fluor), statics
 
 

@@ -81,3 +81,36 @@ def test_traced_bad_input_is_reported_by_name():
     assert np.isfinite(float(f(jnp.asarray(0.5))))
     with pytest.raises(Exception, match=r"mu0 must lie in \(0, 1\]"):
         jax.block_until_ready(f(jnp.asarray(1.5)))
+
+
+def test_input_kinds_give_the_same_solution():
+    # concrete inputs now reach the jitted solve as NumPy arrays (no eager device conversion):
+    # Python scalars and lists, NumPy arrays and scalars, and jax arrays give identical results
+    lay = _layers()
+    kinds = [
+        dict(mu0=0.6, view_mu=[0.2, 0.6, 1.0], view_dphi_deg=[0.0, 180.0], albedo=0.3),
+        dict(mu0=np.float64(0.6), view_mu=np.array([0.2, 0.6, 1.0]),
+             view_dphi_deg=np.array([0.0, 180.0]), albedo=np.array(0.3)),
+        dict(mu0=jnp.asarray(0.6), view_mu=jnp.asarray([0.2, 0.6, 1.0]),
+             view_dphi_deg=jnp.asarray([0.0, 180.0]), albedo=jnp.asarray(0.3)),
+        dict(mu0=0.6, view_mu=[0.2, 0.6, 1], view_dphi_deg=[0, 180], albedo=0.3, fisot=0),
+    ]
+    sols = [solve(lay, nstr=8, **k) for k in kinds]
+    for s in sols[1:]:
+        for a, b in zip(jax.tree.leaves(sols[0]), jax.tree.leaves(s), strict=True):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_host_conversion_keeps_jax_dtypes():
+    from pmastro._checks import as_float_host
+
+    f = jnp.result_type(float)
+    assert as_float_host("x", 0.5).dtype == f and isinstance(as_float_host("x", 0.5), np.ndarray)
+    assert as_float_host("x", 0.5, weak_dtype=np.float32).dtype == np.float32  # weak scalar
+    assert as_float_host("x", np.float64(0.5), weak_dtype=np.float32).dtype == f  # not weak
+    assert as_float_host("x", np.float32([0.5])).dtype == np.float32
+    assert as_float_host("x", [1, 2]).dtype == f  # integers: as as_float_array
+    with pytest.raises(ValueError, match="x must be 1-D"):
+        as_float_host("x", 0.5, ndim=1)
+    with pytest.raises(TypeError, match="x must be"):
+        as_float_host("x", "0.5")

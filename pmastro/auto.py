@@ -9,10 +9,12 @@ The rule, in four steps (each measured in ``benchmarks/RESULTS_report.md``):
    multiple scattering bounded below the budget: max albedo x max optical depth < tol / 4) ->
    deterministic single scattering; all orders -> volumetric radiosity (isotropic grid or
    homogeneous media lit by point lights), photon beams, path tracing.
-2. **Pilot pixels**: a full-image preview at the cheapest settings, then ``pilot_pixels``
-   pixels drawn by systematic sampling with probability ~ 0.9 I^2 / sum I^2 + 0.1 / n_pixels,
-   so that sum_j e_j^2 / (M p_j) estimates the image's squared error ||e||^2 without bias
-   and the bright pixels that dominate a relative L2 are always looked at.
+2. **Pilot pixels**: a preview at the cheapest settings (of at most ``PREVIEW_PER_PILOT x
+   pilot_pixels`` pixels: each block's centre pixel stands for its block, and the pixels next
+   to a star are rendered themselves), then ``pilot_pixels`` pixels drawn by systematic
+   sampling with probability ~ 0.9 I^2 / sum I^2 + 0.1 / n_pixels, so that
+   sum_j e_j^2 / (M p_j) estimates the image's squared error ||e||^2 without bias and the
+   bright pixels that dominate a relative L2 are looked at.
 3. **Settings** (deterministic methods): every error-controlling setting has a ladder of values
    (about 2x cost per rung). From the cheapest rungs, greedy ascent on the pilot pixels: for
    each setting, d_k = ||I - I(setting k one rung up)|| / ||I(...)||, inflated by 1 / (1 - r_k)
@@ -73,6 +75,7 @@ TRACE = False  # print the greedy ascent (diagnostics)
 MC_MARGIN = 4.0
 COST_FLOOR = 0.1  # the least a rung up is charged, as a share of the base's time
 PILOT_WARM = 0.05  # a pilot call shorter than this (s) is timed on a second run
+PREVIEW_PER_PILOT = 4  # the preview renders at most ~this many times pilot_pixels
 
 
 class ToleranceError(ValueError):
@@ -210,16 +213,50 @@ class _Pilot:
         return out, dt
 
 
-def _pilot_sample(preview, m, seed=0):
+def _preview_pixels(H, W, n_max, focus=None):
+    """The pixels the preview renders and how to spread them over the image: (rows, cols,
+    expand), ``expand(values)`` -> (H, W, ...) values for every pixel. At most about ``n_max``
+    pixels: the centre pixel of each b x b block (b = ceil(sqrt(H W / n_max)), 1 for small
+    images) stands for its block, so the preview's cost does not grow with the image (a full
+    preview of a 512^2 image would cost as much as a render at the cheapest settings, against
+    the pilot's 64 pixels a rung); the pixels within one pixel of a star (``focus``), the
+    brightest, are rendered themselves. Any positive p keeps the pilot's estimate unbiased
+    (``_pilot_sample``): the preview only steers it."""
+    b = max(1, math.ceil(math.sqrt(H * W / max(1, n_max))))
+    br = np.minimum(np.arange(0, H, b) + b // 2, H - 1)
+    bc = np.minimum(np.arange(0, W, b) + b // 2, W - 1)
+    rr, cc = (x.ravel() for x in np.meshgrid(br, bc, indexing="ij"))
+    n_blocks = rr.size
+    if b > 1 and focus is not None:
+        from .render import near_focus
+
+        fr, fc = near_focus(np.asarray(focus), H, W)
+    else:
+        fr = fc = np.zeros(0, int)
+    rows, cols = np.concatenate([rr, fr]), np.concatenate([cc, fc])
+
+    def expand(values):
+        v = np.asarray(values)
+        blocks = v[:n_blocks].reshape((br.size, bc.size) + v.shape[1:])
+        full = np.repeat(np.repeat(blocks, b, axis=0), b, axis=1)[:H, :W].copy()
+        full[fr, fc] = v[n_blocks:]
+        return full
+
+    return rows, cols, expand
+
+
+def _pilot_sample(preview, m, seed=0, offset=None):
     """Systematic sample of ``m`` pixels with p ~ 0.9 I^2/sum I^2 + 0.1/n; returns
-    (rows, cols, weights) with sum_j w_j x_j estimating sum over all pixels of x."""
+    (rows, cols, weights) with sum_j w_j x_j estimating sum over all pixels of x (unbiased
+    over the random ``offset`` in [0, 1), drawn from ``seed`` unless given)."""
     v = np.sum(np.asarray(preview, float) ** 2, axis=-1).ravel()
     n = v.size
     tot = v.sum()
     p = (0.9 * v / tot if tot > 0 else np.zeros(n)) + (0.1 if tot > 0 else 1.0) / n
     p /= p.sum()
     cdf = np.cumsum(p)
-    u = (np.random.default_rng(seed).random() + np.arange(m)) / m
+    u0 = np.random.default_rng(seed).random() if offset is None else offset
+    u = (u0 + np.arange(m)) / m
     idx = np.minimum(np.searchsorted(cdf, u), n - 1)
     idx, count = np.unique(idx, return_counts=True)  # a pixel drawn twice is rendered once
     w = count / (m * p[idx])
@@ -574,9 +611,9 @@ def choose(scene, camera, tolerance, *, orders="all", pilot_pixels: int = 64, ke
     f0 = next((f for f in fams if not f.deterministic), fams[0])
     integ0, spp0 = f0.make({k: v[0] for k, v in f0.dims.items()})
     H, W = camera.height, camera.width
-    rr, cc = (x.ravel() for x in np.meshgrid(np.arange(H), np.arange(W), indexing="ij"))
+    rr, cc, expand = _preview_pixels(H, W, PREVIEW_PER_PILOT * pilot_pixels, pilot.focus)
     prev, _ = pilot.pixels(integ0, spp0 if f0.deterministic else 4, rr, cc)
-    rows, cols, w = _pilot_sample(prev.reshape(H, W, -1), min(pilot_pixels, H * W))
+    rows, cols, w = _pilot_sample(expand(prev), min(pilot_pixels, H * W))
     cands = []
     best = None
     fams = sorted(fams, key=lambda f: f.deterministic)  # Monte Carlo first: a cheap bound

@@ -360,3 +360,31 @@ def test_rung_ratio_on_the_ladders_own_scale():
     # a difference that grew (no convergence yet): the slowest order, ratio near 1 (clipped
     # to 0.75 by the ascent)
     assert auto._rung_ratio(h, 3, 2e-3, 1e-3) > 0.95
+
+
+def test_preview_is_capped_and_its_pilot_sample_stays_unbiased():
+    # a 96 x 80 image with a bright spot narrower than a preview block and a star: the preview
+    # renders ~n_max block centres plus the star's neighbours, and the pilot's weighted sum of
+    # any pixel quantity x stays unbiased whatever p the preview gives: its mean over the
+    # sampling offset (2000 stratified offsets: piecewise constant in the offset, so exact to
+    # ~1/2000 of its range) is the sum itself
+    H, W, n_max = 96, 80, 256
+    yy, xx = np.mgrid[0:H, 0:W]
+    img = (1.0 + 50.0 * np.exp(-((yy - 42.0) ** 2 + (xx - 18.0) ** 2) / 8.0))[..., None]
+    rows, cols, expand = auto._preview_pixels(H, W, n_max, focus=np.array([60.2, 70.6]))
+    assert rows.size <= n_max + 9
+    assert {(70, 60), (71, 61)} <= set(zip(rows.tolist(), cols.tolist(), strict=True))
+    full = expand(img[rows, cols])
+    assert full.shape == img.shape
+    np.testing.assert_array_equal(full[70, 60], img[70, 60])  # the star's pixels as rendered
+    assert full.max() < 0.5 * img.max()  # the spot falls between block centres
+    x = (img[..., 0] - 1.0) ** 2 + 0.1 * xx  # what the pilot estimates a sum of
+    ests = []
+    for u0 in (np.arange(2000) + 0.5) / 2000:
+        r, c, w = auto._pilot_sample(full, 64, offset=u0)
+        ests.append(np.sum(w * x[r, c]))
+    assert np.mean(ests) == pytest.approx(x.sum(), rel=2e-3)
+    # small images: every pixel previewed, as before
+    rows, cols, expand = auto._preview_pixels(16, 16, 256)
+    assert rows.size == 256 and np.array_equal(expand(img[:16, :16].reshape(-1, 1)),
+                                               img[:16, :16])

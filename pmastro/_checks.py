@@ -34,28 +34,38 @@ def _first_bad(x, bad) -> str:
     return f"{a[idx].item()!r} at index {idx}" if a.size > 6 else _show(a)
 
 
-def as_float_array(name: str, x, *, ndim: int | tuple[int, ...] | None = None):
-    """Convert ``x`` to a floating jax array (default float dtype); check dimensionality."""
+def _host_numeric(name: str, x):
+    """``x`` as a NumPy array, refusing strings and non-numeric values by name."""
     if isinstance(x, (str, bytes)):
         raise TypeError(f"{name} must be a number or an array of numbers, got {x!r}.")
+    try:
+        a = np.asarray(x)
+    except Exception as e:  # pragma: no cover - exotic inputs
+        raise TypeError(f"{name} must be numeric, got {type(x).__name__}.") from e
+    if a.dtype == object or not (np.issubdtype(a.dtype, np.number) or a.dtype == bool):
+        raise TypeError(f"{name} must be numeric, got {x!r}.")
+    return a
+
+
+def _check_ndim(name: str, a, ndim):
+    if ndim is not None:
+        allowed = (ndim,) if isinstance(ndim, int) else ndim
+        if a.ndim not in allowed:
+            raise ValueError(
+                f"{name} must be {' or '.join(f'{d}-D' for d in allowed)}, "
+                f"got shape {tuple(a.shape)}."
+            )
+    return a
+
+
+def as_float_array(name: str, x, *, ndim: int | tuple[int, ...] | None = None):
+    """Convert ``x`` to a floating jax array (default float dtype); check dimensionality."""
     if not _is_traced(x):
-        try:
-            a = np.asarray(x)
-        except Exception as e:  # pragma: no cover - exotic inputs
-            raise TypeError(f"{name} must be numeric, got {type(x).__name__}.") from e
-        if a.dtype == object or not (np.issubdtype(a.dtype, np.number) or a.dtype == bool):
-            raise TypeError(f"{name} must be numeric, got {x!r}.")
+        _host_numeric(name, x)
     arr = jnp.asarray(x)
     if not jnp.issubdtype(arr.dtype, jnp.floating):
         arr = arr.astype(jnp.result_type(float))
-    if ndim is not None:
-        allowed = (ndim,) if isinstance(ndim, int) else ndim
-        if arr.ndim not in allowed:
-            raise ValueError(
-                f"{name} must be {' or '.join(f'{d}-D' for d in allowed)}, "
-                f"got shape {tuple(arr.shape)}."
-            )
-    return arr
+    return _check_ndim(name, arr, ndim)
 
 
 def as_float_host(name: str, x, *, ndim: int | tuple[int, ...] | None = None,
@@ -69,14 +79,7 @@ def as_float_host(name: str, x, *, ndim: int | tuple[int, ...] | None = None,
     ``weak_dtype`` (e.g. the float32 of a float32 column; default: JAX's default float)."""
     if _is_traced(x) or isinstance(x, jax.Array):
         return as_float_array(name, x, ndim=ndim)
-    if isinstance(x, (str, bytes)):
-        raise TypeError(f"{name} must be a number or an array of numbers, got {x!r}.")
-    try:
-        a = np.asarray(x)
-    except Exception as e:  # pragma: no cover - exotic inputs
-        raise TypeError(f"{name} must be numeric, got {type(x).__name__}.") from e
-    if a.dtype == object or not (np.issubdtype(a.dtype, np.number) or a.dtype == bool):
-        raise TypeError(f"{name} must be numeric, got {x!r}.")
+    a = _host_numeric(name, x)
     if (isinstance(x, (int, float)) and not isinstance(x, (bool, np.generic))
             and weak_dtype is not None):
         a = np.asarray(x, weak_dtype)
@@ -84,14 +87,7 @@ def as_float_host(name: str, x, *, ndim: int | tuple[int, ...] | None = None,
         a = np.asarray(a, jax.dtypes.canonicalize_dtype(a.dtype))
     else:
         return as_float_array(name, x, ndim=ndim)  # integer, bool, complex arrays: as before
-    if ndim is not None:
-        allowed = (ndim,) if isinstance(ndim, int) else ndim
-        if a.ndim not in allowed:
-            raise ValueError(
-                f"{name} must be {' or '.join(f'{d}-D' for d in allowed)}, "
-                f"got shape {tuple(a.shape)}."
-            )
-    return a
+    return _check_ndim(name, a, ndim)
 
 
 def _check(name: str, x, bad, allowed: str):

@@ -85,8 +85,10 @@ def as_float_host(name: str, x, *, ndim: int | tuple[int, ...] | None = None,
         a = np.asarray(x, weak_dtype)
     elif np.issubdtype(a.dtype, np.floating):
         a = np.asarray(a, jax.dtypes.canonicalize_dtype(a.dtype))
-    else:
-        return as_float_array(name, x, ndim=ndim)  # integer, bool, complex arrays: as before
+    elif np.issubdtype(a.dtype, np.complexfloating):
+        return as_float_array(name, x, ndim=ndim)  # as before (JAX drops the imaginary part)
+    else:  # integer and bool: JAX's default float, as as_float_array
+        a = np.asarray(a, jax.dtypes.canonicalize_dtype(jnp.result_type(float)))
     return _check_ndim(name, a, ndim)
 
 

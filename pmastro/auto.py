@@ -67,7 +67,7 @@ import numpy as np
 
 from .integrators import EmissionAbsorption, PathTracer, SingleScattering
 from .lights import PointLight
-from .render import focus_of, pixel_radiance, render
+from .render import focus_of, near_focus, pixel_radiance, render
 from .transmittance import GaussLegendre, RayMarching
 
 SAFETY = 0.5
@@ -153,8 +153,6 @@ class _Pilot:
         """Radiance [n, n_wl] of the given pixels and the run seconds (compiled programs);
         with ``focus_spp`` the pixels next to the focus use that many rays (as ``render``)."""
         if focus_spp is not None and self.focus is not None:
-            from .render import near_focus
-
             nr, nc = near_focus(np.asarray(self.focus), self.camera.height, self.camera.width)
             near = np.isin(np.asarray(rows) * self.camera.width + np.asarray(cols),
                            nr * self.camera.width + nc)
@@ -228,8 +226,6 @@ def _preview_pixels(H, W, n_max, focus=None):
     rr, cc = (x.ravel() for x in np.meshgrid(br, bc, indexing="ij"))
     n_blocks = rr.size
     if b > 1 and focus is not None:
-        from .render import near_focus
-
         fr, fc = near_focus(np.asarray(focus), H, W)
     else:
         fr = fc = np.zeros(0, int)

@@ -121,19 +121,32 @@ def _scalar(s):
             + s.S_bottom + s.T_mu0_total)
 
 
-def _pydisort_timings():
-    """pydisort's median seconds per solve by layer count ("1", "40") and nstr, from
-    ../shared/reference/disort/timing.json ({} when it is not there)."""
-    if not SHARED_TIMING.exists():
-        return {}
-    with open(SHARED_TIMING, encoding="utf-8") as fh:
+def _pydisort_timings(path=None):
+    """pydisort's median seconds per solve by layer count ("1", "40") and nstr ({} when there
+    is no file). Default: ../shared/reference/disort/timing.json (another machine). ``path``: a
+    file of ``benchmarks/scripts/pydisort_timing.py``, measured on this machine; there each
+    count takes the faster of one column per call and its batch of columns in one call."""
+    if path is None:
+        if not SHARED_TIMING.exists():
+            return {}
+        with open(SHARED_TIMING, encoding="utf-8") as fh:
+            summ = json.load(fh)["summary_median_s"]
+        return {"1": summ["a_rayleigh_1layer_tau0.25 | intensities_12mu_x_3dphi_2levels | "
+                          "accur=0"],
+                "40": summ["d_earthlike_40layers_550nm | intensities_12mu_x_3dphi_2levels | "
+                           "accur=0"]}
+    with open(path, encoding="utf-8") as fh:
         summ = json.load(fh)["summary_median_s"]
-    return {"1": summ["a_rayleigh_1layer_tau0.25 | intensities_12mu_x_3dphi_2levels | accur=0"],
-            "40": summ["d_earthlike_40layers_550nm | intensities_12mu_x_3dphi_2levels | accur=0"]}
+    out = {}
+    for key, by_nstr in summ.items():
+        layers = "1" if key.startswith("a_rayleigh_1layer") else "40"
+        best = out.setdefault(layers, {})
+        for n, t in by_nstr.items():
+            best[n] = min(best.get(n, t), t)
+    return out
 
 
-def speed_table(nstrs_1, nstrs_40, reps):
-    pyd = _pydisort_timings()
+def speed_table(nstrs_1, nstrs_40, reps, pyd):
     rows = []
     wl = jnp.repeat(jnp.linspace(400.0, 700.0, 16), 4)  # includes 550 nm
     mu0s = jnp.tile(jnp.array([0.3, 0.5, 0.7, 0.9]), 16)
@@ -193,9 +206,8 @@ def shared_inputs_40():
     return xs, jnp.asarray(SHARED_MU0), jnp.linspace(0.1, 0.4, SHARED_WL)
 
 
-def shared_table(nstrs_1, nstrs_40, reps):
+def shared_table(nstrs_1, nstrs_40, reps, pyd):
     """64 combinations = 8 wavelengths x 8 mu0, mu0 batch sharing each wavelength's layers."""
-    pyd = _pydisort_timings()
     xs40, mu0s, alb = shared_inputs_40()
     rows = []
     for nl, nstrs in (("1", nstrs_1), ("40", nstrs_40)):
@@ -277,14 +289,20 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--shared-nstr-40", default="8,16,32",
                     help="shared-geometry rows, 40 layers; '' for none")
     ap.add_argument("--write", help="append the tables as Markdown to this file")
+    ap.add_argument("--pydisort-timing", metavar="FILE",
+                    help="pydisort's medians measured on this machine "
+                         "(benchmarks/scripts/pydisort_timing.py) instead of timing.json's")
     args = ap.parse_args(argv)
     jax.config.update("jax_enable_x64", True)  # the solver is validated in float64
     ints = lambda s: [int(x) for x in s.split(",") if x]
     stamp = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
     print(f"# pmastro.planeparallel benchmark, {stamp}\n# {machine()}", flush=True)
     err, ncase = error_table(ints(args.nstr_error), args.all_cases)
-    spd = speed_table(ints(args.nstr_1), ints(args.nstr_40), args.reps)
-    shr = shared_table(ints(args.shared_nstr_1), ints(args.shared_nstr_40), args.reps)
+    pyd = _pydisort_timings(args.pydisort_timing)
+    src = args.pydisort_timing or "timing.json"
+    print(f"# pydisort timings: {src}", flush=True)
+    spd = speed_table(ints(args.nstr_1), ints(args.nstr_40), args.reps, pyd)
+    shr = shared_table(ints(args.shared_nstr_1), ints(args.shared_nstr_40), args.reps, pyd)
     if args.write:
         lines = [f"\n## Run of {stamp}\n", f"Machine: {machine()}.\n",
                  f"### Error against DISORT ({ncase} cases; max relative error over the 6x3 view "
@@ -297,7 +315,7 @@ def main(argv: list[str] | None = None) -> int:
                   "fluxes, atmospheric-correction terms)\n",
                   "| layers | nstr | single [s] | batched, per solve [s] (64 = 16 wavelengths x "
                   "4 mu0; best of vmap and lax.map) | vmap / lax.map per solve [s] | gradient / "
-                  "forward (batched) | pydisort [s] (timing.json) | speed-up batched vs pydisort |",
+                  f"forward (batched) | pydisort [s] ({src}) | speed-up batched vs pydisort |",
                   "| --- | --- | --- | --- | --- | --- | --- | --- |"]
         for nl, n, t1, tb, gr, p, tv, tm in spd:
             lines.append(f"| {nl} | {n} | {t1:.2e} | {tb:.2e} | {tv:.1e} / {tm:.1e} | {gr:.2f} | "
@@ -308,7 +326,7 @@ def main(argv: list[str] | None = None) -> int:
             lines += ["", "### Speed with geometry sharing (64 = 8 wavelengths x 8 mu0; vmap over "
                       "wavelengths of a vmap over mu0 sharing the wavelength's layers)\n",
                       "| layers | nstr | per solve [s] (best) | vmap / lax.map over wavelengths "
-                      "[s] | gradient / forward | pydisort [s] | speed-up vs pydisort | "
+                      f"[s] | gradient / forward | pydisort [s] ({src}) | speed-up vs pydisort | "
                       "max rel. diff vs independent columns |",
                       "| --- | --- | --- | --- | --- | --- | --- | --- |"]
             for nl, n, tb, tv, tm, gr, p, err in shr:

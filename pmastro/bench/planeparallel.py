@@ -136,9 +136,15 @@ def _pydisort_timings(path=None):
                 "40": summ["d_earthlike_40layers_550nm | intensities_12mu_x_3dphi_2levels | "
                            "accur=0"]}
     with open(path, encoding="utf-8") as fh:
-        summ = json.load(fh)["summary_median_s"]
+        summ = json.load(fh).get("summary_median_s", {})
+    keys = [k for k in summ if k.split(" | ")[-1].startswith("ncol=")]
+    if not keys:
+        raise ValueError(f"--pydisort-timing {path}: no 'CASE | ncol=N' rows in its "
+                         f"summary_median_s; allowed: a file written by "
+                         f"benchmarks/scripts/pydisort_timing.py.")
     out = {}
-    for key, by_nstr in summ.items():
+    for key in keys:
+        by_nstr = summ[key]
         layers = "1" if key.startswith("a_rayleigh_1layer") else "40"
         best = out.setdefault(layers, {})
         for n, t in by_nstr.items():

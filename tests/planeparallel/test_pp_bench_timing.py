@@ -3,6 +3,9 @@
 taking the faster of one column per call and the batch of columns in one call."""
 
 import json
+import re
+
+import pytest
 
 from pmastro.bench.planeparallel import _pydisort_timings
 
@@ -25,3 +28,11 @@ def test_committed_local_timings_parse():
     assert set(got) == {"1", "40"}
     assert all(t > 0 for by_n in got.values() for t in by_n.values())
     assert {"8", "16", "32"} <= set(got["40"])
+
+
+def test_a_file_of_another_kind_is_refused_by_name(tmp_path):
+    path = tmp_path / "timing.json"  # the shared file's layout: no per-ncol rows
+    path.write_text(json.dumps({"summary_median_s": {
+        "d_earthlike_40layers_550nm | fluxes_only | accur=0": {"8": 1.8e-4}}}))
+    with pytest.raises(ValueError, match=re.escape("timing.json: no 'CASE | ncol=N' rows")):
+        _pydisort_timings(str(path))

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import pathlib
 import sys
 import time
@@ -47,7 +48,7 @@ def d_case(lam, log, nstr=128):
     ac["T_mu0_direct"] = float(flx0[1, 0] / e_in)
     ac["T_mu0_diffuse"] = float(flx0[1, 1] / e_in)
     up = [M.UMU_ALL.index(m) for m in M.MU_VIEW]
-    ac["path_reflectance"] = (3.141592653589793 * rad0[:, 0, up] / e_in).tolist()
+    ac["path_reflectance"] = (math.pi * rad0[:, 0, up] / e_in).tolist()
     out["atm_correction"] = ac
     out.update(M.single_scatter(layers, mu0, albedo=alb))
     log(f"d_earthlike_{lam:g}nm: tau_rayleigh {tau_r:.5f}, tau_aerosol {tau_a:.5f}")

@@ -36,6 +36,8 @@ import torch  # noqa: E402
 
 
 def cpu_name():
+    """lscpu's model name, as ``pmastro.bench.planeparallel.machine`` (not imported: this
+    script runs in pydisort's venv, which has no jax)."""
     try:
         out = subprocess.run(["lscpu"], capture_output=True, text=True).stdout
         return next(ln.split(":", 1)[1].strip() for ln in out.splitlines()

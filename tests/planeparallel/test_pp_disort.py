@@ -7,7 +7,13 @@ import sys
 import jax
 import numpy as np
 import pytest
-from _pp_common import DATA, load_cases, rel_err
+from _pp_common import (
+    DATA,
+    assert_atm_correction_matches,
+    assert_outputs_match,
+    load_cases,
+    rel_err,
+)
 
 from pmastro.planeparallel import layers_from_components, solve
 from pmastro.planeparallel._cli import main
@@ -34,27 +40,16 @@ def test_cli_covers_every_case(cli_out):
 
 @pytest.mark.parametrize("i", range(len(CASES)), ids=[c["id"] for c in CASES])
 def test_case_matches_disort(cli_out, i):
-    ref = CASES[i]["outputs"]
-    got = cli_out[i]["outputs"]
-    assert rel_err(got["toa_up_reflectance"], ref["toa_up_reflectance"]) < 1.0
-    assert rel_err(got["toa_up_I"], ref["toa_up_I"]) < 1.0
-    assert rel_err(got["boa_down_diffuse_I"], ref["boa_down_diffuse_I"]) < 1.0
-    for level in ("toa", "boa"):
-        for key in ("direct_down", "diffuse_down", "up"):
-            assert rel_err(got["fluxes"][level][key], ref["fluxes"][level][key]) < 1.0, (level, key)
-    # single scattering against the closed forms, 1e-6 relative
-    for key in ("toa_up_I_single_scatter", "boa_down_I_single_scatter"):
-        np.testing.assert_allclose(got[key], ref[key], rtol=1e-6, atol=1e-12)
+    assert_outputs_match(cli_out[i]["outputs"], CASES[i]["outputs"])
 
 
 @pytest.mark.parametrize("i", range(len(CASES)), ids=[c["id"] for c in CASES])
 def test_atm_correction_matches_disort(cli_out, i):
     ref = CASES[i]["outputs"]["atm_correction"]
     got = cli_out[i]["outputs"]["atm_correction"]
-    for key in ("S_bottom_fluor", "S_top_fisot", "T_mu0_total", "T_mu0_direct", "T_mu0_diffuse",
-                "T_up_view_from_fluor", "path_reflectance"):
-        if key in ref:
-            assert rel_err(got[key], ref[key]) < 1.0, key
+    assert_atm_correction_matches(got, ref, ("S_bottom_fluor", "S_top_fisot", "T_mu0_total",
+                                             "T_mu0_direct", "T_mu0_diffuse",
+                                             "T_up_view_from_fluor", "path_reflectance"))
     if "T_down_view_from_beam" in ref:  # reciprocity: T_up(mu) = beam transmittance at mu
         assert rel_err(got["T_up_view_from_fluor"], ref["T_down_view_from_beam"]) < 1.0
 

@@ -7,9 +7,8 @@ below 1e-3), against DISORT at nstr 128."""
 import json
 
 import jax
-import numpy as np
 import pytest
-from _pp_common import DATA, rel_err
+from _pp_common import DATA, assert_atm_correction_matches, assert_outputs_match
 
 from pmastro.planeparallel._cli import main
 
@@ -42,16 +41,7 @@ def test_the_file_has_the_new_kinds():
 def test_case_matches_disort(cli_out, i):
     ref = CASES[i]["outputs"]
     got = cli_out[i]["outputs"]
-    for key in ("toa_up_reflectance", "toa_up_I", "boa_down_diffuse_I"):
-        assert rel_err(got[key], ref[key]) < 1.0, key
-    for level in ("toa", "boa"):
-        for key in ("direct_down", "diffuse_down", "up"):
-            assert rel_err(got["fluxes"][level][key], ref["fluxes"][level][key]) < 1.0, (level, key)
-    for key in ("toa_up_I_single_scatter", "boa_down_I_single_scatter"):
-        np.testing.assert_allclose(got[key], ref[key], rtol=1e-6, atol=1e-12)
-    acr = ref["atm_correction"]
-    acg = got["atm_correction"]
-    for key in ("S_bottom_fluor", "T_mu0_total", "T_mu0_direct", "T_mu0_diffuse",
-                "T_up_view_from_fluor", "path_reflectance"):
-        if key in acr:
-            assert rel_err(acg[key], acr[key]) < 1.0, key
+    assert_outputs_match(got, ref)
+    assert_atm_correction_matches(got["atm_correction"], ref["atm_correction"],
+                                  ("S_bottom_fluor", "T_mu0_total", "T_mu0_direct",
+                                   "T_mu0_diffuse", "T_up_view_from_fluor", "path_reflectance"))

@@ -10,8 +10,10 @@ Method (Stamnes & Swanson 1981; Stamnes & Conklin 1984; Stamnes et al. 1988, "DI
   ``(alpha + beta)(alpha - beta) S = k^2 S``. It is symmetrised: with ``T = W M^-1``,
   ``P = T^1/2 E+ T^1/2 = L L^T`` (Cholesky, plain JAX: ``pmastro._linalg.cholesky_inv``) and
   ``R = T^1/2 E- T^1/2`` the matrix ``L^T R L`` is symmetric positive definite and has the
-  eigenvalues k^2, so one ``jnp.linalg.eigh`` gives them with a gradient (the only LAPACK call:
-  see ``pmastro._linalg`` for the jaxlib 0.10 deadlock of concurrent batched LAPACK calls). The
+  eigenvalues k^2, so one ``jnp.linalg.eigh`` gives them (the only LAPACK call: see
+  ``pmastro._linalg`` for the jaxlib 0.10 deadlock of concurrent batched LAPACK calls). In
+  float64 their derivative comes from first-order perturbation theory of ``P R``
+  (:func:`_eig_pair`), so neither the Cholesky elimination nor ``eigh`` is differentiated. The
   odd part ``(alpha - beta) S / k`` is taken as ``k (alpha + beta)^-1 S``, which has no
   cancellation as k -> 0 (conservative scattering).
 - Scaled solutions (exponentials that only decay inside their layer), so thick layers neither
@@ -97,6 +99,45 @@ def exp_diff_ratio(a, b):
     return jnp.exp(-lo) * phi1(jnp.abs(b - a))
 
 
+# The eigen-solution's derivative in float64: perturbation theory (_eig_pair, True) or autodiff
+# through Cholesky and eigh (False; float32 always). Measured (benchmarks/RESULTS_planeparallel.md,
+# 2026-12-20): the gradient of the shared-geometry 40-layer batch 1.05-1.07x faster.
+EIG_JVP = True
+
+
+@jax.custom_jvp
+def _eig_pair(p, r):
+    """Eigenvalues ``ev`` = k^2 (L, N) of ``P R`` for symmetric ``P`` (positive definite) and
+    ``R`` (L, N, N), with right eigenvectors ``Vr`` of ``P R`` and ``Vl`` of ``R P`` scaled so
+    that ``Vl^T Vr = I`` and ``Vr^T R Vr = diag(ev)`` (so ``Vl = R Vr / ev``, ``P Vl = Vr``).
+
+    Forward: ``P = L L^T`` (Cholesky, plain JAX), ``L^T R L = Y diag(ev) Y^T`` (one batched
+    ``eigh``), ``Vr = L Y``, ``Vl = L^-T Y``. Derivative from first-order perturbation theory of
+    the non-symmetric problem, so neither the Cholesky elimination nor ``eigh`` is
+    differentiated: with ``A1 = Vl^T dP Vl``, ``A2 = Vr^T dR Vr`` and ``C = Vl^T d(P R) Vr =
+    A1 diag(ev) + A2``, ``d ev = diag(C)``, ``dVr = Vr G``, ``dVl = -Vl G^T``, where ``G_ij =
+    C_ij / (ev_j - ev_i)`` off the diagonal and ``G_jj = (A1)_jj / 2`` keeps the scaling
+    ``Vr^T R Vr = diag(ev)`` (and ``Vl^T Vr = I``) to first order."""
+    lc, lc_inv = jax.vmap(cholesky_inv)(p)
+    cmat = jnp.swapaxes(lc, 1, 2) @ r @ lc
+    ev, yv = jnp.linalg.eigh(0.5 * (cmat + jnp.swapaxes(cmat, 1, 2)))
+    return ev, lc @ yv, jnp.swapaxes(lc_inv, 1, 2) @ yv
+
+
+@_eig_pair.defjvp
+def _eig_pair_jvp(primals, tangents):
+    (p, r), (dp, dr) = primals, tangents
+    ev, vr, vl = _eig_pair(p, r)
+    t = lambda x: jnp.swapaxes(x, 1, 2)
+    a1 = t(vl) @ dp @ vl
+    c = a1 * ev[:, None, :] + t(vr) @ dr @ vr
+    n = ev.shape[1]
+    eye = jnp.eye(n, dtype=bool)
+    gap = ev[:, None, :] - ev[:, :, None]  # ev_j - ev_i
+    g = jnp.where(eye, 0.5 * a1, c / jnp.where(eye, 1.0, gap))
+    return (ev, vr, vl), (jnp.diagonal(c, axis1=1, axis2=2), vr @ g, -vl @ t(g))
+
+
 def _mode_eigen(omega, gprime, ylm_q, parity, mu_q, w_q):
     """Homogeneous solutions of one azimuthal mode in every layer (omega (L,), gprime (L, n_l)).
 
@@ -117,21 +158,31 @@ def _mode_eigen(omega, gprime, ylm_q, parity, mu_q, w_q):
     m_inv = jnp.diag(1.0 / mu_q)[None]
     p = m_inv - ((half_w * c * (1.0 - parity)[None, :]) @ qt).reshape(-1, n, n)
     r = m_inv - ((half_w * c * (1.0 + parity)[None, :]) @ qt).reshape(-1, n, n)
-    # P = L L^T (Cholesky, plain JAX); C = L^T R L has the eigenvalues k^2 of P R, with
-    # eigenvectors L y of P R and P^-1 L y = L^-T y
-    lc, lc_inv = jax.vmap(cholesky_inv)(0.5 * (p + jnp.swapaxes(p, 1, 2)))
-    cmat = jnp.swapaxes(lc, 1, 2) @ r @ lc
-    ev, yv = jnp.linalg.eigh(0.5 * (cmat + jnp.swapaxes(cmat, 1, 2)))
-    k = jnp.sqrt(jnp.maximum(ev, 1e-300))
     u = 1.0 / jnp.sqrt(w_q * mu_q)
-    sq = jnp.concatenate([lc, jnp.swapaxes(lc_inv, 1, 2)], axis=1) @ yv  # (L, 2N, N)
-    s = u[None, :, None] * sq[:, :n]
-    q = u[None, :, None] * sq[:, n:]
+    if EIG_JVP and jnp.finfo(p.dtype).eps < 1e-10:
+        ev, vr, vl = _eig_pair(0.5 * (p + jnp.swapaxes(p, 1, 2)),
+                               0.5 * (r + jnp.swapaxes(r, 1, 2)))
+        vinv = jnp.swapaxes(vl, 1, 2) * (1.0 / u)[None, None, :]  # V^-1 = Vl^T U^-1
+    else:
+        # float32 (and EIG_JVP off): autodiff through Cholesky and eigh, and V^-1 formed as
+        # Y^T (L^-1 U^-1), as before _eig_pair. In float32 the gradient for a conservative
+        # layer is rounding-limited: forming V^-1 as (L^-T Y)^T U^-1 instead (the same matrix)
+        # moved d/d ssa of the ssa = 1 layer of test_pp_float32.py from 3e-3 to 8.7e-3 of
+        # float64, with either derivative; so float32 keeps this path, bit for bit.
+        lc, lc_inv = jax.vmap(cholesky_inv)(0.5 * (p + jnp.swapaxes(p, 1, 2)))
+        cmat = jnp.swapaxes(lc, 1, 2) @ r @ lc
+        ev, yv = jnp.linalg.eigh(0.5 * (cmat + jnp.swapaxes(cmat, 1, 2)))
+        sq = jnp.concatenate([lc, jnp.swapaxes(lc_inv, 1, 2)], axis=1) @ yv  # (L, 2N, N)
+        vr, vl = sq[:, :n], sq[:, n:]
+        vinv = jnp.swapaxes(yv, 1, 2) @ (lc_inv * (1.0 / u)[None, None, :])
+    k = jnp.sqrt(jnp.maximum(ev, 1e-300))
+    s = u[None, :, None] * vr
+    q = u[None, :, None] * vl
     a = 0.5 * (s - k[:, None, :] * q)
     b = 0.5 * (s + k[:, None, :] * q)
     # E- W = T^-1/2 R T^1/2 (for the particular solution)
     em = r * (1.0 / t)[None, :, None] * (w_q / t)[None, None, :]
-    return a, b, k, (s, lc_inv, yv, em, k[:, None, :] * q)
+    return a, b, k, (s, vinv, em, k[:, None, :] * q)
 
 
 def _mode_beam_ops(omega, gprime, ylm_q, ylm_u, parity, mu_q, w_q, m0, aux):
@@ -149,14 +200,12 @@ def _mode_beam_ops(omega, gprime, ylm_q, ylm_u, parity, mu_q, w_q, m0, aux):
     (L, nmu, 2N) maps ``[Zs; Zd]`` to the source-function coefficients at the view cosines
     (up; the down one flips the sign of the Zd part).
     """
-    s, lc_inv, yv, em, _ = aux
+    s, vinv, em, _ = aux
     n_l = gprime.shape[1]
     c = (2.0 * jnp.arange(n_l) + 1.0)[None, :] * gprime  # (L, n_l)
     x0c = (omega / (4.0 * jnp.pi) * jnp.where(m0, 1.0, 2.0))[:, None] * c  # x0 = x0c Lambda(mu0)
     ys = ylm_q[None] * (x0c * (1.0 + parity)[None, :])[:, None, :]  # (L, N, n_l): Xs = ys Lambda
     yd = ylm_q[None] * (x0c * (parity - 1.0)[None, :])[:, None, :]
-    u = 1.0 / jnp.sqrt(w_q * mu_q)
-    vinv = jnp.swapaxes(yv, 1, 2) @ (lc_inv * (1.0 / u)[None, None, :])  # (L, N, N)
     # M^-1 E+ W M^-1 ylm = M^-2 ylm - w/2 M^-1 ylm diag(c (1 - par)) G, G = ylm^T W M^-1 ylm
     gq = ylm_q.T @ ((w_q / mu_q)[:, None] * ylm_q)  # (n_l, n_l)
     ag = jnp.einsum("il,nlm->nim", ylm_q, (c * (1.0 - parity)[None, :])[:, :, None] * gq[None])
@@ -317,8 +366,6 @@ def _solve_mode(m, ylm_q, ylm_0, ylm_u, parity, omega, gprime, dtau, mu0, view_m
     beam_top = jnp.exp(-tau_cum[:-1] / mu0)  # (L,) beam at each layer top
     e_beam = jnp.exp(-dtau / mu0e)  # (L,) decay of the particular solution through the layer
     ek = jnp.exp(-k * dtau[:, None])  # (L, N)
-    aE = a * ek[:, None, :]
-    bE = b * ek[:, None, :]
     m0f = jnp.where(m0, 1.0, 0.0).astype(dt)
     refl = 2.0 * albedo_bc * m0f * (w_q * mu_q)[None, :] * jnp.ones((n, 1), dt)  # (N, N)
 
@@ -328,8 +375,10 @@ def _solve_mode(m, ylm_q, ylm_0, ylm_u, parity, omega, gprime, dtau, mu0, view_m
     # of tau ~ 1e-4); in the sum/difference basis the system is well conditioned (~1e2). The
     # differences b - a e^{-k D}, a - b e^{-k D} are formed without cancellation from
     # b - a = k q and 1 - e^{-k D} = -expm1(-k D).
-    kq = aux[4]
+    kq = aux[3]
     om1 = -jnp.expm1(-k * dtau[:, None])[:, None, :]
+    aE = a * ek[:, None, :]
+    bE = b * ek[:, None, :]
     spl = a + bE  # up component at the layer top of sigma; down component at the bottom
     sbe = b + aE  # down at the top, up at the bottom
     dab = -kq + b * om1  # a - b e^{-kD}: of delta, up at the top / -(down at the bottom)

@@ -8,6 +8,12 @@ nstr 32 within 1.1e-3 of DISORT at nstr 128 (the float64 solver: 1e-6; the rest 
 rounding, largest where TMS subtracts two close single-scattering terms); R + T = 1 within 5e-4
 for ssa = 1 at tau 50 (the guard's absorption) and 8e-5 at tau 1e-8; gradients within 3e-3 of
 float64 (largest for the ssa = 1 layer and g). The bounds below are about twice those.
+
+That gradient is rounding-limited: forming the eigenbasis inverse V^-1 by another product
+order (the same matrix) moved d/d ssa of the ssa = 1 layer to 8.7e-3 of float64 (2026-12-20),
+above the bound. float32 therefore keeps the solver's former eigen path bit for bit
+(``_solver._mode_eigen``); float64 takes ``_solver._eig_pair``, whose gradients agree with the
+former path to ~1e-15 (test_pp_eig_jvp.py).
 """
 
 import json

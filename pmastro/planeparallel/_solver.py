@@ -101,7 +101,7 @@ def exp_diff_ratio(a, b):
 
 # The eigen-solution's derivative in float64: perturbation theory (_eig_pair, True) or autodiff
 # through Cholesky and eigh (False; float32 always). Measured (benchmarks/RESULTS_planeparallel.md,
-# 2026-12-20): the gradient of the shared-geometry 40-layer batch 1.05-1.07x faster.
+# 2026-12-20): the gradient of the shared-geometry 40-layer batch 1.03-1.07x faster.
 EIG_JVP = True
 
 

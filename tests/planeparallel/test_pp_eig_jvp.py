@@ -62,6 +62,7 @@ def test_eig_pair_jvp_matches_central_differences(seed):
                                    atol=1e-7 * float(np.max(np.abs(fd))))
 
 
+@pytest.mark.slow  # 85 s (two gradient compilations): keeps the default run under 15 min
 def test_eig_pair_identities_and_solver_gradient():
     """Vl^T Vr = I and Vr^T R Vr = diag(ev) hold (what the derivative keeps to first order), and
     the solver's gradient is the same with the perturbation-theory derivative as with autodiff

@@ -105,6 +105,15 @@ def exp_diff_ratio(a, b):
 EIG_JVP = True
 
 
+def _cholesky_eigh(p, r):
+    """``P = L L^T`` (Cholesky, plain JAX) and ``L^T R L = Y diag(ev) Y^T`` (one batched
+    ``eigh``) for symmetric ``p`` and ``r`` (L, N, N): returns ``ev, L, L^-1, Y``."""
+    lc, lc_inv = jax.vmap(cholesky_inv)(p)
+    cmat = jnp.swapaxes(lc, 1, 2) @ r @ lc
+    ev, yv = jnp.linalg.eigh(0.5 * (cmat + jnp.swapaxes(cmat, 1, 2)))
+    return ev, lc, lc_inv, yv
+
+
 @jax.custom_jvp
 def _eig_pair(p, r):
     """Eigenvalues ``ev`` = k^2 (L, N) of ``P R`` for symmetric ``P`` (positive definite) and
@@ -118,9 +127,7 @@ def _eig_pair(p, r):
     A1 diag(ev) + A2``, ``d ev = diag(C)``, ``dVr = Vr G``, ``dVl = -Vl G^T``, where ``G_ij =
     C_ij / (ev_j - ev_i)`` off the diagonal and ``G_jj = (A1)_jj / 2`` keeps the scaling
     ``Vr^T R Vr = diag(ev)`` (and ``Vl^T Vr = I``) to first order."""
-    lc, lc_inv = jax.vmap(cholesky_inv)(p)
-    cmat = jnp.swapaxes(lc, 1, 2) @ r @ lc
-    ev, yv = jnp.linalg.eigh(0.5 * (cmat + jnp.swapaxes(cmat, 1, 2)))
+    ev, lc, lc_inv, yv = _cholesky_eigh(p, r)
     return ev, lc @ yv, jnp.swapaxes(lc_inv, 1, 2) @ yv
 
 
@@ -169,9 +176,7 @@ def _mode_eigen(omega, gprime, ylm_q, parity, mu_q, w_q):
         # layer is rounding-limited: forming V^-1 as (L^-T Y)^T U^-1 instead (the same matrix)
         # moved d/d ssa of the ssa = 1 layer of test_pp_float32.py from 3e-3 to 8.7e-3 of
         # float64, with either derivative; so float32 keeps this path, bit for bit.
-        lc, lc_inv = jax.vmap(cholesky_inv)(0.5 * (p + jnp.swapaxes(p, 1, 2)))
-        cmat = jnp.swapaxes(lc, 1, 2) @ r @ lc
-        ev, yv = jnp.linalg.eigh(0.5 * (cmat + jnp.swapaxes(cmat, 1, 2)))
+        ev, lc, lc_inv, yv = _cholesky_eigh(0.5 * (p + jnp.swapaxes(p, 1, 2)), r)
         sq = jnp.concatenate([lc, jnp.swapaxes(lc_inv, 1, 2)], axis=1) @ yv  # (L, 2N, N)
         vr, vl = sq[:, :n], sq[:, n:]
         vinv = jnp.swapaxes(yv, 1, 2) @ (lc_inv * (1.0 / u)[None, None, :])

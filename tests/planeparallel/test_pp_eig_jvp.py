@@ -8,7 +8,6 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from pmastro._linalg import cholesky_inv
 from pmastro.planeparallel import _solver as S
 
 pytestmark = pytest.mark.skipif(not jax.config.jax_enable_x64, reason="float64 checks")
@@ -16,9 +15,7 @@ pytestmark = pytest.mark.skipif(not jax.config.jax_enable_x64, reason="float64 c
 
 def _plain(p, r):
     """The forward of ``_eig_pair`` differentiated by ordinary autodiff."""
-    lc, lc_inv = jax.vmap(cholesky_inv)(p)
-    cmat = jnp.swapaxes(lc, 1, 2) @ r @ lc
-    ev, yv = jnp.linalg.eigh(0.5 * (cmat + jnp.swapaxes(cmat, 1, 2)))
+    ev, lc, lc_inv, yv = S._cholesky_eigh(p, r)
     return ev, lc @ yv, jnp.swapaxes(lc_inv, 1, 2) @ yv
 
 

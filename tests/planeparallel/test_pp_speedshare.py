@@ -100,15 +100,17 @@ def test_inverse_cholesky_and_block_solve_against_numpy():
     from pmastro.planeparallel import _solver as S
 
     rng = np.random.default_rng(7)
+    # (jitted: eagerly, each of the unrolled eliminations' ops would be compiled on its own)
+    inv_j, chol_j = jax.jit(inv), jax.jit(cholesky_inv)
     a = np.array([[0.0, 2.0, 1.0], [1.0, 1e-12, 3.0], [4.0, 1.0, 0.0]])  # needs row exchanges
-    np.testing.assert_allclose(np.asarray(inv(jnp.asarray(a))) @ a, np.eye(3), atol=1e-14)
+    np.testing.assert_allclose(np.asarray(inv_j(jnp.asarray(a))) @ a, np.eye(3), atol=1e-14)
     m = rng.normal(size=(9, 9))
-    np.testing.assert_allclose(np.asarray(inv(jnp.asarray(m))), np.linalg.inv(m), rtol=1e-10,
+    np.testing.assert_allclose(np.asarray(inv_j(jnp.asarray(m))), np.linalg.inv(m), rtol=1e-10,
                                atol=1e-12)
-    check_grads(jax.jit(inv), (jnp.asarray(m + 4 * np.eye(9)),), order=1, modes=("fwd", "rev"),
+    check_grads(inv_j, (jnp.asarray(m + 4 * np.eye(9)),), order=1, modes=("fwd", "rev"),
                 eps=1e-6, atol=1e-6, rtol=1e-6)
     p = m @ m.T + 0.5 * np.eye(9)
-    lc, lc_inv = (np.asarray(x) for x in cholesky_inv(jnp.asarray(p)))
+    lc, lc_inv = (np.asarray(x) for x in chol_j(jnp.asarray(p)))
     np.testing.assert_allclose(lc, np.linalg.cholesky(p), rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(lc_inv @ lc, np.eye(9), atol=1e-12)
 
@@ -126,10 +128,11 @@ def test_inverse_cholesky_and_block_solve_against_numpy():
         if r < n_layers - 1:
             dense[r * b + n:(r + 1) * b, (r + 1) * b:(r + 2) * b] = ub[r]
     flat = np.asarray(rhs).reshape(-1, 2)
-    fac = S._block_tridiag_factor(lt, di, ub)
-    np.testing.assert_allclose(np.asarray(S._block_tridiag_apply(fac, rhs)).reshape(-1, 2),
+    fac = jax.jit(S._block_tridiag_factor)(lt, di, ub)
+    apply_j, apply_t_j = jax.jit(S._block_tridiag_apply), jax.jit(S._block_tridiag_apply_t)
+    np.testing.assert_allclose(np.asarray(apply_j(fac, rhs)).reshape(-1, 2),
                                np.linalg.solve(dense, flat), rtol=1e-12, atol=1e-13)
-    np.testing.assert_allclose(np.asarray(S._block_tridiag_apply_t(fac, rhs)).reshape(-1, 2),
+    np.testing.assert_allclose(np.asarray(apply_t_j(fac, rhs)).reshape(-1, 2),
                                np.linalg.solve(dense.T, flat), rtol=1e-12, atol=1e-13)
     def two_rhs(*x):
         x = [jnp.asarray(v) for v in x]

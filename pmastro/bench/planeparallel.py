@@ -6,7 +6,8 @@ Prints (and with ``--write FILE`` appends as Markdown):
 2. solves per second for 1 layer (Rayleigh, case a) and 40 layers (Earth-like, case d), single
    (jit, one column) and batched (vmap over 64 wavelength x geometry combinations), next to
    pydisort's medians from ``timing.json`` (measured on a shared 2-core x86_64 machine like this
-   one; pydisort itself is not installed here);
+   one) or, with ``--pydisort-timing FILE``, measured on this machine by
+   benchmarks/scripts/pydisort_timing.py;
 3. the cost of a gradient (reverse mode, w.r.t. tau, ssa, albedo of every layer/column) relative
    to the forward solve;
 4. "shared geometry": the same 64 combinations as 8 wavelengths x 8 solar cosines, solved as a
@@ -14,7 +15,10 @@ Prints (and with ``--write FILE`` appends as Markdown):
    (``in_axes=None``): everything that does not depend on mu0 (eigenproblems, elimination of
    the block-tridiagonal matrix, diffuse sources) is computed once per wavelength. Its outputs
    are checked against the same 64 combinations solved as independent columns (1e-10), and the
-   gradient of the summed outputs w.r.t. every wavelength's layers and albedo is timed against it.
+   gradient of the summed outputs w.r.t. every wavelength's layers and albedo is timed against it:
+   forward and gradient in turn, round by round (``--reps`` rounds), and grad / forward is the
+   median over rounds of each round's ratio, so that the machine's speed changing during the
+   run moves both alike.
 
 Every solve returns the 6 x 3 view grid at TOA (up) and BOA (down), fluxes and the
 atmospheric-correction terms; pydisort's "12 dirs" timings are 12 cosines x 3 azimuths x 2 levels.
@@ -91,6 +95,24 @@ def _median_time(fn, args, reps):
         jax.block_until_ready(fn(*args))
         ts.append(time.perf_counter() - t)
     return statistics.median(ts)
+
+
+def _interleaved_medians(calls, rounds):
+    """Median seconds of each ``(fn, args)`` in ``calls``, timed in turn in each of ``rounds``
+    rounds (after two calls each to compile), so that a change of the machine's speed during
+    the measurement moves every entry alike (this VM's speed moved 2x within a session):
+    (the medians, the times of every round per entry)."""
+    for fn, args in calls:
+        jax.block_until_ready(fn(*args))
+        jax.block_until_ready(fn(*args))
+    ts = [[] for _ in calls]
+    for _ in range(rounds):
+        for i, (fn, args) in enumerate(calls):
+            t = time.perf_counter()
+            jax.block_until_ready(fn(*args))
+            ts[i].append(time.perf_counter() - t)
+    med = [statistics.median(t) for t in ts]
+    return med, ts
 
 
 def _one_layer(nstr):
@@ -233,9 +255,6 @@ def shared_table(nstrs_1, nstrs_40, reps, pyd):
             shared_v = jax.jit(jax.vmap(per_mu0, in_axes=(0, None, 0)))
             shared_m = jax.jit(lambda x, m, a, g=per_mu0: jax.lax.map(
                 lambda t: g(t[0], m, t[1]), (x, a)))
-            tv = _median_time(shared_v, (xs, mu0s, alb), max(3, reps // 3))
-            tm = _median_time(shared_m, (xs, mu0s, alb), max(3, reps // 3))
-            tb = min(tv, tm)
             # accuracy: the same solver; the shared batch must reproduce independent columns
             ref = jax.jit(jax.vmap(f))(cols, mu0_cols, alb_cols)
             got = jax.tree_util.tree_map(lambda x: x.reshape((-1,) + x.shape[2:]),
@@ -255,16 +274,20 @@ def shared_table(nstrs_1, nstrs_40, reps, pyd):
             gfun = jax.grad(loss, argnums=(0, 1))
             grad_v = jax.jit(jax.vmap(gfun))
             grad_m = jax.jit(lambda x, a, g=gfun: jax.lax.map(lambda t: g(*t), (x, a)))
-            tgv = _median_time(grad_v, (xs, alb), max(3, reps // 3))
-            tgm = _median_time(grad_m, (xs, alb), max(3, reps // 3))
-            tg = min(tgv, tgm)
+            # forward and gradient timed in turn, round by round: grad / forward is the median
+            # over rounds of that round's best gradient over its best forward
+            (tv, tm, tgv, tgm), ts = _interleaved_medians(
+                [(shared_v, (xs, mu0s, alb)), (shared_m, (xs, mu0s, alb)),
+                 (grad_v, (xs, alb)), (grad_m, (xs, alb))], max(3, reps))
+            tb = min(tv, tm)
+            ratio = statistics.median(min(a, b) / min(c, d) for c, d, a, b in zip(*ts, strict=True))
             p = pyd.get(nl, {}).get(str(n))
-            rows.append((nl, n, tb / 64, tv / 64, tm / 64, tg / tb, p, err))
+            rows.append((nl, n, tb / 64, tv / 64, tm / 64, ratio, p, err))
             ps = f"{p:.1e}" if p else "n/a"
             sp = f"{p / (tb / 64):.1f}x" if p else "n/a"
             print(f"{nl:>2} layers nstr {n:3d} shared geometry: {tb / 64:.2e} s/solve "
                   f"(vmap {tv / 64:.2e}, lax.map over wavelengths {tm / 64:.2e}), grad/forward "
-                  f"{tg / tb:.2f} (vmap {tgv / tb:.2f}, lax.map {tgm / tb:.2f}); vs columns "
+                  f"{ratio:.2f} (medians: vmap {tgv / tb:.2f}, lax.map {tgm / tb:.2f}); vs columns "
                   f"{err:.1e}; pydisort {ps} s -> speed-up {sp}", flush=True)
     return rows
 

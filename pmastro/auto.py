@@ -647,6 +647,14 @@ def render_auto(scene, camera, tolerance, *, orders="all", key=None, **kw):
     return img, choice
 
 
+def stream_error_estimate(diffs, lo=0.25, hi=0.75):
+    """The predicted error of the finest of a doubling ladder of stream counts from its
+    relative changes ``diffs`` (rung to rung, oldest first): d r / (1 - r), d the last change,
+    r the ratio of the last two clipped to [lo, hi] (0.5 while only one exists)."""
+    r = 0.5 if len(diffs) < 2 else float(np.clip(diffs[-1] / max(diffs[-2], 1e-300), lo, hi))
+    return diffs[-1] * r / (1 - r)
+
+
 def choose_planeparallel(layers, tolerance, *, nstrs=(4, 8, 16, 32, 64, 128), first=3,
                          **solve_kw):
     """A plane-parallel medium: the discrete-ordinates solver, streams doubled until the
@@ -676,9 +684,7 @@ def choose_planeparallel(layers, tolerance, *, nstrs=(4, 8, 16, 32, 64, 128), fi
             continue
         a, b = (np.asarray(s.toa_up_I) for s in sols[i - 1:i + 1])
         diffs.append(float(np.linalg.norm(a - b) / np.linalg.norm(b)))
-        r = 0.5 if len(diffs) < 2 else float(np.clip(diffs[-1] / max(diffs[-2], 1e-300),
-                                                     0.25, 0.75))
-        err = diffs[-1] * r / (1 - r)
+        err = stream_error_estimate(diffs)
         if err <= target and i + 1 >= min(first, len(nstrs)):
             ch = Choice("plane-parallel", {"nstr": n}, None, 1, err, float("nan"),
                         time.perf_counter() - t0,

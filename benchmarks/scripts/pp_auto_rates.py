@@ -25,6 +25,8 @@ import sys
 
 import numpy as np
 
+from pmastro.auto import SAFETY, stream_error_estimate
+
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 NSTRS = (4, 8, 16, 32, 64, 128)
 TOLS = (1e-1, 3e-2, 1e-2, 3e-3, 1e-3)
@@ -63,24 +65,20 @@ def rel(a, b):
     return float(np.linalg.norm(a - b) / np.linalg.norm(b))
 
 
-# rules: diffs (d_0 .. d_k, k >= 0) -> predicted error of rung k + 1
-def geometric(diffs, lo=0.25, hi=0.75):
-    r = 0.5 if len(diffs) < 2 else float(np.clip(diffs[-1] / max(diffs[-2], 1e-300), lo, hi))
-    return diffs[-1] * r / (1 - r)
-
-
+# rules: diffs (d_0 .. d_k, k >= 0) -> predicted error of rung k + 1; auto.py's own is
+# pmastro.auto.stream_error_estimate
 def squared(diffs):
     """Exponential convergence in nstr (errors ~ exp(-c n)) on a doubling ladder: the next
     ratio is the square of the last, r_{k+1} = r_k^2 (clipped to [0, 0.75])."""
     if len(diffs) < 2:
-        return geometric(diffs)
+        return stream_error_estimate(diffs)
     r = min((diffs[-1] / max(diffs[-2], 1e-300)) ** 2, 0.75)
     return diffs[-1] * r / (1 - r)
 
 
-RULES = {"geometric r in [0.25, 0.75] (auto.py)": geometric,
-         "geometric r in [0.1, 0.75]": lambda d: geometric(d, lo=0.1),
-         "geometric r in [0.05, 0.75]": lambda d: geometric(d, lo=0.05),
+RULES = {"geometric r in [0.25, 0.75] (auto.py)": stream_error_estimate,
+         "geometric r in [0.1, 0.75]": lambda d: stream_error_estimate(d, lo=0.1),
+         "geometric r in [0.05, 0.75]": lambda d: stream_error_estimate(d, lo=0.05),
          "squared r_k^2": squared}
 
 
@@ -99,15 +97,12 @@ def main():
     ap.add_argument("--nstr-max-layered", type=int, default=64)
     ap.add_argument("--first", type=int, default=3)
     a = ap.parse_args()
-    from pmastro.auto import SAFETY
-
-    cs = cases()
     if a.cache and pathlib.Path(a.cache).exists():
         z = np.load(a.cache)
         sols = {k[2:]: z[k] for k in z.files if k.startswith("s_")}
         refs = {k[2:]: z[k] for k in z.files if k.startswith("r_")}
     else:
-        sols, refs = radiances(cs, a.nstr_max_layered)
+        sols, refs = radiances(cases(), a.nstr_max_layered)
         if a.cache:
             np.savez(a.cache, **{f"s_{k}": v for k, v in sols.items()},
                      **{f"r_{k}": v for k, v in refs.items()})

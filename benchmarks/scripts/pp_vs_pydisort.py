@@ -30,75 +30,74 @@ import time
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 
-PYDISORT_WORKER = r"""
-import json, pathlib, sys, time
-sys.path.insert(0, str(pathlib.Path(sys.argv[1]) / "shared" / "reference" / "disort"))
-import make_refs as M
-import torch
-torch.set_num_threads(1)
-layers = M.d_layers(550.0)[0]
-built = {}
-def solver(n, ncol):
-    if (n, ncol) not in built:
-        kw = dict(mu0=M.D_MU0, albedo=M.D_ALB) if ncol == 1 else dict(ncol=ncol)
-        with M._quiet_c_stderr():
-            built[n, ncol] = M.build_solver(layers, n, M.UMU_ALL, M.DPHI_VIEW, corint=True,
-                                            onlyfl=False, accur=0.0, **kw)[:3]
-            s, p, b = built[n, ncol]
-            s.forward(p, **b)
-            s.forward(p, **b)
-    return built[n, ncol]
-for line in sys.stdin:
-    n, reps = map(int, line.split())
-    out = {}
-    for ncol in (1, 64):
-        s, p, b = solver(n, ncol)
-        ts = []
-        with M._quiet_c_stderr():
-            for _ in range(reps):
-                t = time.perf_counter()
-                s.forward(p, **b)
-                ts.append((time.perf_counter() - t) / ncol)
-        out[ncol] = ts
-    print(json.dumps(out), flush=True)
-"""
 
-PMASTRO_WORKER = r"""
-import json, sys, time
-import jax
-jax.config.update("jax_enable_x64", True)
-from pmastro.bench.planeparallel import _forty_layers, shared_inputs_40
-xs, mu0s, alb = shared_inputs_40()
-built = {}
-def fns(n):
-    if n not in built:
-        per = jax.vmap(_forty_layers(n), in_axes=(None, 0, None))
-        v = jax.jit(jax.vmap(per, in_axes=(0, None, 0)))
-        m = jax.jit(lambda x, mu, a: jax.lax.map(lambda t: per(t[0], mu, t[1]), (x, a)))
-        for f in (v, m):
-            jax.block_until_ready(f(xs, mu0s, alb))
-            jax.block_until_ready(f(xs, mu0s, alb))
-        built[n] = (v, m)
-    return built[n]
-for line in sys.stdin:
-    n, reps = map(int, line.split())
-    out = {}
-    for name, f in zip(("vmap", "lax.map"), fns(n)):
-        ts = []
-        for _ in range(reps):
-            t = time.perf_counter()
-            jax.block_until_ready(f(xs, mu0s, alb))
-            ts.append((time.perf_counter() - t) / 64)
-        out[name] = ts
-    print(json.dumps(out), flush=True)
-"""
+def _serve(timed):
+    """A worker's loop: for each line "NSTR REPS" on stdin, one JSON line of ``timed(n, reps)``
+    (per variant, the seconds per column or solve of each timed call)."""
+    for line in sys.stdin:
+        n, reps = map(int, line.split())
+        print(json.dumps(timed(n, reps)), flush=True)
+
+
+def _repeat(call, reps, per):
+    ts = []
+    for _ in range(reps):
+        t = time.perf_counter()
+        call()
+        ts.append((time.perf_counter() - t) / per)
+    return ts
+
+
+def pydisort_worker():
+    """In pydisort's venv: the columns of pydisort_timing.py (timing.json's settings)."""
+    sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+    import pydisort_timing as P
+
+    P.torch.set_num_threads(1)
+    built = {}
+
+    def timed(n, reps):
+        out = {}
+        with P.M._quiet_c_stderr():
+            for ncol in (1, 64):
+                if (n, ncol) not in built:
+                    s, p, b = built[n, ncol] = P.build("d_earthlike_40layers_550nm", n, ncol)
+                    s.forward(p, **b)
+                    s.forward(p, **b)
+                s, p, b = built[n, ncol]
+                out[ncol] = _repeat(lambda s=s, p=p, b=b: s.forward(p, **b), reps, ncol)
+        return out
+
+    _serve(timed)
+
+
+def pmastro_worker():
+    """In pmastro's venv: the shared-geometry batch of ``pmastro bench planeparallel``."""
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    from pmastro.bench.planeparallel import _forty_layers, shared_batch, shared_inputs_40
+
+    args = shared_inputs_40()
+    built = {}
+
+    def timed(n, reps):
+        if n not in built:
+            built[n] = shared_batch(_forty_layers(n))
+            for f in built[n]:
+                jax.block_until_ready(f(*args))
+                jax.block_until_ready(f(*args))
+        return {name: _repeat(lambda f=f: jax.block_until_ready(f(*args)), reps, 64)
+                for name, f in zip(("vmap", "lax.map"), built[n], strict=True)}
+
+    _serve(timed)
 
 
 class Worker:
-    def __init__(self, python, code, core, args=()):
-        self.p = subprocess.Popen(["taskset", "-c", str(core), python, "-c", code, *args],
-                                  stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
-                                  cwd=ROOT)
+    def __init__(self, python, kind, core):
+        self.p = subprocess.Popen(["taskset", "-c", str(core), python, __file__, "--worker",
+                                   kind], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                  text=True, cwd=ROOT)
 
     def ask(self, n, reps):
         self.p.stdin.write(f"{n} {reps}\n")
@@ -115,14 +114,19 @@ class Worker:
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--pydisort-python", required=True, help="python of pydisort's venv")
+    ap.add_argument("--pydisort-python", help="python of pydisort's venv")
+    ap.add_argument("--worker", choices=("pydisort", "pmastro"), help=argparse.SUPPRESS)
     ap.add_argument("--nstr", default="8,16,32")
     ap.add_argument("--rounds", type=int, default=9)
     ap.add_argument("--reps", type=int, default=3, help="timed calls per worker per round")
     ap.add_argument("--core", type=int, default=0)
     a = ap.parse_args()
-    pd = Worker(a.pydisort_python, PYDISORT_WORKER, a.core, (str(ROOT.parent),))
-    pm = Worker(sys.executable, PMASTRO_WORKER, a.core)
+    if a.worker:
+        return (pydisort_worker if a.worker == "pydisort" else pmastro_worker)()
+    if not a.pydisort_python:
+        ap.error("--pydisort-python is required")
+    pd = Worker(a.pydisort_python, "pydisort", a.core)
+    pm = Worker(sys.executable, "pmastro", a.core)
     print(f"# {time.strftime('%Y-%m-%d %H:%M', time.gmtime())} UTC, one core ({a.core}), "
           f"{a.rounds} rounds x {a.reps} calls per worker")
     print("| nstr | pydisort s per column (median of rounds; 1 / 64 per call) | pmastro s per "

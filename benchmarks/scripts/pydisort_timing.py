@@ -46,6 +46,19 @@ def cpu_name():
         return platform.processor()
 
 
+CASES = {"a_rayleigh_1layer_tau0.25": (lambda: M.rayleigh_layers(0.25), False, 0.6, 0.25),
+         "d_earthlike_40layers_550nm": (lambda: M.d_layers(550.0)[0], True, M.D_MU0, M.D_ALB)}
+
+
+def build(case, nstr, ncol=1):
+    """(solver, properties, boundary conditions) of ``case`` (a key of CASES) at ``nstr``
+    streams, as timing.json's: one column (its mu0 and albedo) or ``ncol`` columns per call."""
+    layers, corint, mu0, alb = CASES[case]
+    kw = dict(mu0=mu0, albedo=alb) if ncol == 1 else dict(ncol=ncol)
+    return M.build_solver(layers(), nstr, M.UMU_ALL, M.DPHI_VIEW, corint=corint, onlyfl=False,
+                          accur=0.0, **kw)[:3]
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--nstr", default="8,16,32")
@@ -55,23 +68,17 @@ def main():
     a = ap.parse_args()
     torch.set_num_threads(1)
     nstrs = [int(x) for x in a.nstr.split(",")]
-    cases = [("a_rayleigh_1layer_tau0.25", M.rayleigh_layers(0.25), False, 0.6, 0.25),
-             ("d_earthlike_40layers_550nm", M.d_layers(550.0)[0], True, M.D_MU0, M.D_ALB)]
     rows = []
     with M._quiet_c_stderr():
-        for cname, layers, corint, mu0, alb in cases:
+        for cname in CASES:
             for n in nstrs:
-                solver, prop, bc, _ = M.build_solver(layers, n, M.UMU_ALL, M.DPHI_VIEW,
-                                                     corint=corint, onlyfl=False, accur=0.0,
-                                                     mu0=mu0, albedo=alb)
+                solver, prop, bc = build(cname, n)
                 r = M.time_it(solver, prop, bc, a.nrep)
                 r.update(case=cname, nstr=n, ncol=1)
                 rows.append(r)
                 print(f"{cname} nstr {n}: {r['median_s']:.3e} s per solve", flush=True)
                 if a.ncol:
-                    solver, prop, bc, _ = M.build_solver(layers, n, M.UMU_ALL, M.DPHI_VIEW,
-                                                         corint=corint, onlyfl=False,
-                                                         accur=0.0, ncol=a.ncol)
+                    solver, prop, bc = build(cname, n, a.ncol)
                     r = M.time_it(solver, prop, bc, 5, warm=1)
                     r.update(case=cname, nstr=n, ncol=a.ncol,
                              per_column_median_s=r["median_s"] / a.ncol)

@@ -86,17 +86,6 @@ def error_table(nstrs, all_cases: bool):
     return rows, len(cases)
 
 
-def _median_time(fn, args, reps):
-    jax.block_until_ready(fn(*args))  # compile
-    jax.block_until_ready(fn(*args))
-    ts = []
-    for _ in range(reps):
-        t = time.perf_counter()
-        jax.block_until_ready(fn(*args))
-        ts.append(time.perf_counter() - t)
-    return statistics.median(ts)
-
-
 def _interleaved_medians(calls, rounds):
     """Median seconds of each ``(fn, args)`` in ``calls``, timed in turn in each of ``rounds``
     rounds (after two calls each to compile), so that a change of the machine's speed during
@@ -113,6 +102,20 @@ def _interleaved_medians(calls, rounds):
             ts[i].append(time.perf_counter() - t)
     med = [statistics.median(t) for t in ts]
     return med, ts
+
+
+def _median_time(fn, args, reps):
+    return _interleaved_medians([(fn, args)], reps)[0][0]
+
+
+def shared_batch(f):
+    """The shared-geometry batch of a column solve ``f(layers, mu0, albedo)``: (vmap, lax.map)
+    over wavelengths of a vmap over mu0 in which the wavelength's layers are shared, both jitted,
+    called as ``(layers stacked over wavelengths, mu0s, albedo per wavelength)``."""
+    per_mu0 = jax.vmap(f, in_axes=(None, 0, None))  # layers shared over mu0
+    shared_v = jax.jit(jax.vmap(per_mu0, in_axes=(0, None, 0)))
+    shared_m = jax.jit(lambda x, m, a: jax.lax.map(lambda t: per_mu0(t[0], m, t[1]), (x, a)))
+    return shared_v, shared_m
 
 
 def _one_layer(nstr):
@@ -251,10 +254,7 @@ def shared_table(nstrs_1, nstrs_40, reps, pyd):
         alb_cols = jnp.repeat(alb, len(SHARED_MU0))
         for n in nstrs:
             f = (_one_layer if nl == "1" else _forty_layers)(n)
-            per_mu0 = jax.vmap(f, in_axes=(None, 0, None))  # layers shared over mu0
-            shared_v = jax.jit(jax.vmap(per_mu0, in_axes=(0, None, 0)))
-            shared_m = jax.jit(lambda x, m, a, g=per_mu0: jax.lax.map(
-                lambda t: g(t[0], m, t[1]), (x, a)))
+            shared_v, shared_m = shared_batch(f)
             # accuracy: the same solver; the shared batch must reproduce independent columns
             ref = jax.jit(jax.vmap(f))(cols, mu0_cols, alb_cols)
             got = jax.tree_util.tree_map(lambda x: x.reshape((-1,) + x.shape[2:]),

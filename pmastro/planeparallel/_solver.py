@@ -70,6 +70,58 @@ IMS_TINY = 1e-4  # DISORT's thresholds for applying the IMS correction
 IMS_AUREOLE_DEG = 10.0
 
 
+# Products of small matrices batched over layers (and, under vmap, modes and solar cosines):
+# XLA:CPU runs a batched ``dot`` with a 4-row or 4-deep matrix (nstr = 8) matrix by matrix, at
+# ~0.1 us each, several times a fused broadcast-multiply-sum over the whole batch. ``_mm`` and
+# ``_mv`` write such products (i or k at most BMM_SMALL, i k j at most BMM_BCAST_MAX) that way
+# and leave the others to ``@``: at nstr 16 the broadcast form made the solver slower (the
+# reduction fusions then recompute their producers, and the gradient's transposed products
+# reduce over a non-minor axis). Measured: benchmarks/RESULTS_planeparallel.md (2026-12-20).
+BMM_SMALL = 4
+BMM_BCAST_MAX = 512
+# The same for products that are never differentiated (``nodiff``: the block elimination and its
+# solves, under implicit differentiation, and the eigen-solution's primal in float64, under
+# perturbation theory), where only the forward cost counts.
+BMM_SMALL_ND = 8
+BMM_BCAST_MAX_ND = 512
+
+
+def _small(i, k, j, nodiff=False, dtype=np.float64):
+    if jnp.finfo(dtype).eps > 1e-10:
+        # float32 keeps every product as ``@``: its gradient for a conservative layer is
+        # rounding-limited (see _mode_eigen), and the broadcast form's other summation order
+        # moved d/d ssa of the ssa = 1 layer of test_pp_float32.py from 3e-3 to 7.4e-3 of float64
+        return False
+    if nodiff:
+        return min(i, k) <= BMM_SMALL_ND and i * k * j <= BMM_BCAST_MAX_ND
+    return min(i, k) <= BMM_SMALL and i * k * j <= BMM_BCAST_MAX
+
+
+def _mm(a, b, nodiff=False):
+    """``a @ b`` for ``a`` (..., i, k) and ``b`` (..., k, j) (batch dimensions broadcast as for
+    ``@``), as ``sum_k a[..., i, k, None] * b[..., None, k, j]`` for the small products above."""
+    if not _small(a.shape[-2], a.shape[-1], b.shape[-1], nodiff, a.dtype):
+        return a @ b
+    a, b = _same_rank(a, b, 0)
+    return jnp.sum(a[..., :, :, None] * b[..., None, :, :], axis=-2)
+
+
+def _mv(a, x):
+    """``a @ x`` for ``a`` (..., i, k) and vectors ``x`` (..., k) (the einsum
+    ``...ik,...k->...i``), as :func:`_mm`."""
+    if not _small(a.shape[-2], a.shape[-1], 1, dtype=a.dtype):
+        return jnp.einsum("...ik,...k->...i", a, x)
+    a, x = _same_rank(a, x, 1)
+    return jnp.sum(a * x[..., None, :], axis=-1)
+
+
+def _same_rank(a, b, shift):
+    """Leading unit axes so that ``a.ndim - shift == b.ndim`` (batch dimensions broadcast
+    explicitly: the tests run with ``jax_numpy_rank_promotion = "raise"``)."""
+    d = a.ndim - shift - b.ndim
+    return (a, b.reshape((1,) * d + b.shape)) if d > 0 else (a.reshape((1,) * -d + a.shape), b)
+
+
 PHI1_SERIES = 1e-4  # as pmastro.planeparallel._math.phi1
 
 
@@ -105,11 +157,11 @@ def exp_diff_ratio(a, b):
 EIG_JVP = True
 
 
-def _cholesky_eigh(p, r):
+def _cholesky_eigh(p, r, nodiff=False):
     """``P = L L^T`` (Cholesky, plain JAX) and ``L^T R L = Y diag(ev) Y^T`` (one batched
     ``eigh``) for symmetric ``p`` and ``r`` (L, N, N): returns ``ev, L, L^-1, Y``."""
     lc, lc_inv = jax.vmap(cholesky_inv)(p)
-    cmat = jnp.swapaxes(lc, 1, 2) @ r @ lc
+    cmat = _mm(_mm(jnp.swapaxes(lc, 1, 2), r, nodiff), lc, nodiff)
     ev, yv = jnp.linalg.eigh(0.5 * (cmat + jnp.swapaxes(cmat, 1, 2)))
     return ev, lc, lc_inv, yv
 
@@ -127,8 +179,8 @@ def _eig_pair(p, r):
     A1 diag(ev) + A2``, ``d ev = diag(C)``, ``dVr = Vr G``, ``dVl = -Vl G^T``, where ``G_ij =
     C_ij / (ev_j - ev_i)`` off the diagonal and ``G_jj = (A1)_jj / 2`` keeps the scaling
     ``Vr^T R Vr = diag(ev)`` (and ``Vl^T Vr = I``) to first order."""
-    ev, lc, lc_inv, yv = _cholesky_eigh(p, r)
-    return ev, lc @ yv, jnp.swapaxes(lc_inv, 1, 2) @ yv
+    ev, lc, lc_inv, yv = _cholesky_eigh(p, r, nodiff=True)
+    return ev, _mm(lc, yv, True), _mm(jnp.swapaxes(lc_inv, 1, 2), yv, True)
 
 
 @_eig_pair.defjvp
@@ -136,13 +188,13 @@ def _eig_pair_jvp(primals, tangents):
     (p, r), (dp, dr) = primals, tangents
     ev, vr, vl = _eig_pair(p, r)
     t = lambda x: jnp.swapaxes(x, 1, 2)
-    a1 = t(vl) @ dp @ vl
-    c = a1 * ev[:, None, :] + t(vr) @ dr @ vr
+    a1 = _mm(_mm(t(vl), dp), vl)
+    c = a1 * ev[:, None, :] + _mm(_mm(t(vr), dr), vr)
     n = ev.shape[1]
     eye = jnp.eye(n, dtype=bool)
     gap = ev[:, None, :] - ev[:, :, None]  # ev_j - ev_i
     g = jnp.where(eye, 0.5 * a1, c / jnp.where(eye, 1.0, gap))
-    return (ev, vr, vl), (jnp.diagonal(c, axis1=1, axis2=2), vr @ g, -vl @ t(g))
+    return (ev, vr, vl), (jnp.diagonal(c, axis1=1, axis2=2), _mm(vr, g), -_mm(vl, t(g)))
 
 
 def _mode_eigen(omega, gprime, ylm_q, parity, mu_q, w_q):
@@ -177,9 +229,9 @@ def _mode_eigen(omega, gprime, ylm_q, parity, mu_q, w_q):
         # moved d/d ssa of the ssa = 1 layer of test_pp_float32.py from 3e-3 to 8.7e-3 of
         # float64, with either derivative; so float32 keeps this path, bit for bit.
         ev, lc, lc_inv, yv = _cholesky_eigh(0.5 * (p + jnp.swapaxes(p, 1, 2)), r)
-        sq = jnp.concatenate([lc, jnp.swapaxes(lc_inv, 1, 2)], axis=1) @ yv  # (L, 2N, N)
+        sq = _mm(jnp.concatenate([lc, jnp.swapaxes(lc_inv, 1, 2)], axis=1), yv)  # (L, 2N, N)
         vr, vl = sq[:, :n], sq[:, n:]
-        vinv = jnp.swapaxes(yv, 1, 2) @ (lc_inv * (1.0 / u)[None, None, :])
+        vinv = _mm(jnp.swapaxes(yv, 1, 2), lc_inv * (1.0 / u)[None, None, :])
     k = jnp.sqrt(jnp.maximum(ev, 1e-300))
     s = u[None, :, None] * vr
     q = u[None, :, None] * vl
@@ -216,7 +268,7 @@ def _mode_beam_ops(omega, gprime, ylm_q, ylm_u, parity, mu_q, w_q, m0, aux):
     ag = jnp.einsum("il,nlm->nim", ylm_q, (c * (1.0 - parity)[None, :])[:, :, None] * gq[None])
     f1 = ((ylm_q / mu_q[:, None])[None] - 0.5 * omega[:, None, None] * ag) / mu_q[None, :, None]
     f1 = f1 * (x0c * (1.0 + parity)[None, :])[:, None, :]
-    b12 = vinv @ jnp.concatenate([f1, yd / mu_q[None, :, None]], axis=2)  # (L, N, 2 n_l)
+    b12 = _mm(vinv, jnp.concatenate([f1, yd / mu_q[None, :, None]], axis=2))  # (L, N, 2 n_l)
     lin = jnp.concatenate([b12[:, :, :n_l], b12[:, :, n_l:], ys,
                            ylm_u[None] * (x0c * parity[None, :])[:, None, :],
                            ylm_u[None] * x0c[:, None, :]], axis=1)
@@ -250,18 +302,18 @@ def _block_tridiag_factor(low_top, diag, up_bot):
     low_top = low_top.at[0].set(0.0)
     up_bot = up_bot.at[-1].set(0.0)
     s_inv = jax.vmap(inv)(diag[:, n:, n:])  # (L, n, n)
-    w = s_inv @ diag[:, n:, :n]  # S^-1 R (unchanged by elimination)
+    w = _mm(s_inv, diag[:, n:, :n], True)  # S^-1 R (unchanged by elimination)
 
     def fwd(g_prev, inp):
         lo, di, up, si, wi = inp
-        pq = di[:n] - lo @ g_prev  # (n, 2n): [P Q], the top block rows after elimination
-        qsw = pq[:, n:] @ jnp.concatenate([si, wi], axis=1)  # [Q S^-1, Q S^-1 R]
+        pq = di[:n] - _mm(lo, g_prev, True)  # (n, 2n): [P Q], the top block rows
+        qsw = _mm(pq[:, n:], jnp.concatenate([si, wi], axis=1), True)  # [Q S^-1, Q S^-1 R]
         z_inv = inv(pq[:, :n] - qsw[:, n:])
-        zv = z_inv @ qsw[:, :n]
-        wz = wi @ jnp.concatenate([z_inv, zv], axis=1)
+        zv = _mm(z_inv, qsw[:, :n], True)
+        wz = _mm(wi, jnp.concatenate([z_inv, zv], axis=1), True)
         right = jnp.concatenate([-zv, si + wz[:, n:]], axis=0)  # D^-1[:, n:]
         d_inv = jnp.concatenate([jnp.concatenate([z_inv, -wz[:, :n]], axis=0), right], axis=1)
-        g = right @ up
+        g = _mm(right, up, True)
         return g, (d_inv, g)
 
     _, (d_inv, g) = jax.lax.scan(fwd, jnp.zeros((2 * n, 2 * n), diag.dtype),
@@ -277,14 +329,15 @@ def _block_tridiag_apply(fac, rhs):
 
     def fwd(y_prev, inp):
         lo, di, rh = inp
-        y = di @ (rh - jnp.concatenate([lo @ y_prev, jnp.zeros_like(rh[n:])], axis=0))
+        y = _mm(di, rh - jnp.concatenate([_mm(lo, y_prev, True), jnp.zeros_like(rh[n:])],
+                                         axis=0), True)
         return y, y
 
     _, y = jax.lax.scan(fwd, jnp.zeros(rhs.shape[1:], rhs.dtype), (low_top, d_inv, rhs))
 
     def bwd(x_next, inp):
         gi, yi = inp
-        x = yi - gi @ x_next
+        x = yi - _mm(gi, x_next, True)
         return x, x
 
     _, xs = jax.lax.scan(bwd, jnp.zeros_like(y[0]), (g, y), reverse=True)
@@ -301,7 +354,7 @@ def _block_tridiag_apply_t(fac, rhs):
 
     def fwd(w_prev, inp):
         gp, rh = inp
-        w = rh - jnp.swapaxes(gp, 0, 1) @ w_prev
+        w = rh - _mm(jnp.swapaxes(gp, 0, 1), w_prev, True)
         return w, w
 
     _, w = jax.lax.scan(fwd, jnp.zeros(rhs.shape[1:], rhs.dtype), (g_prev, rhs))
@@ -309,7 +362,8 @@ def _block_tridiag_apply_t(fac, rhs):
 
     def bwd(z_next, inp):
         di, lt, wr = inp
-        z = jnp.swapaxes(di, 0, 1) @ (wr - jnp.swapaxes(lt, 0, 1) @ z_next[:n])
+        z = _mm(jnp.swapaxes(di, 0, 1), wr - _mm(jnp.swapaxes(lt, 0, 1), z_next[:n], True),
+                True)
         return z, z
 
     _, z = jax.lax.scan(bwd, jnp.zeros_like(w[0]), (d_inv, lt_next, w), reverse=True)
@@ -319,9 +373,9 @@ def _block_tridiag_apply_t(fac, rhs):
 def _block_tridiag_matvec(low_top, diag, up_bot, x):
     """``A x`` for the block-tridiagonal A of :func:`_block_tridiag_factor` (x: (L, 2n, k))."""
     n = low_top.shape[1]
-    y = diag @ x
-    top = jnp.concatenate([jnp.zeros_like(x[:1, :n]), low_top[1:] @ x[:-1]], axis=0)
-    bot = jnp.concatenate([up_bot[:-1] @ x[1:], jnp.zeros_like(x[:1, :n])], axis=0)
+    y = _mm(diag, x)
+    top = jnp.concatenate([jnp.zeros_like(x[:1, :n]), _mm(low_top[1:], x[:-1])], axis=0)
+    bot = jnp.concatenate([_mm(up_bot[:-1], x[1:]), jnp.zeros_like(x[:1, :n])], axis=0)
     return y + jnp.concatenate([top, bot], axis=1)
 
 
@@ -359,11 +413,11 @@ def _solve_mode(m, ylm_q, ylm_0, ylm_u, parity, omega, gprime, dtau, mu0, view_m
     mu0e = jnp.where(close, mu0 * (1.0 + MU0_SHIFT), mu0)
     t = jnp.einsum("nrl,l->nr", lin, ylm_0)  # (L, 3N + 2 nmu)
     coeff = mu0e[:, None] ** 2 * t[:, :n] - mu0e[:, None] * t[:, n:2 * n]
-    zs = jnp.einsum("nij,nj->ni", aux[0], coeff / (mu0e[:, None] ** 2 * k**2 - 1.0))
-    zd = mu0e[:, None] / mu_q[None, :] * (t[:, 2 * n:3 * n] - jnp.einsum("nij,nj->ni", em, zs))
+    zs = _mv(aux[0], coeff / (mu0e[:, None] ** 2 * k**2 - 1.0))
+    zd = mu0e[:, None] / mu_q[None, :] * (t[:, 2 * n:3 * n] - _mv(em, zs))
     zp, zm = 0.5 * (zs + zd), 0.5 * (zs - zd)
-    hz_s = jnp.einsum("nuj,nj->nu", hz[:, :, :n], zs)
-    hz_d = jnp.einsum("nuj,nj->nu", hz[:, :, n:], zd)
+    hz_s = _mv(hz[:, :, :n], zs)
+    hz_d = _mv(hz[:, :, n:], zd)
     hz_up = hz_s + hz_d + t[:, 3 * n:3 * n + nmu]  # (L, nmu) source coefficients, beam
     hz_dn = hz_s - hz_d + t[:, 3 * n + nmu:]
 
@@ -391,8 +445,8 @@ def _solve_mode(m, ylm_q, ylm_0, ylm_u, parity, omega, gprime, dtau, mu0, view_m
     # Block row r: [I- continuity at the top of layer r ; I+ continuity at the bottom of layer r]
     diag_top = jnp.concatenate([sbe, dbe], axis=2)  # (L, N, 2N)
     diag_bot = jnp.concatenate([sbe, -dbe], axis=2)
-    diag_bot = diag_bot.at[-1].set(jnp.concatenate([sbe[-1] - refl @ spl[-1],
-                                                     -dbe[-1] + refl @ dab[-1]], axis=1))
+    diag_bot = diag_bot.at[-1].set(jnp.concatenate([sbe[-1] - _mm(refl, spl[-1]),
+                                                     -dbe[-1] + _mm(refl, dab[-1])], axis=1))
     diag = jnp.concatenate([diag_top, diag_bot], axis=1)  # (L, 2N, 2N)
     low_top = -jnp.concatenate([jnp.roll(spl, 1, axis=0), -jnp.roll(dab, 1, axis=0)], axis=2)
     up_bot = -jnp.concatenate([jnp.roll(spl, -1, axis=0), jnp.roll(dab, -1, axis=0)], axis=2)
@@ -439,7 +493,7 @@ def _solve_mode(m, ylm_q, ylm_0, ylm_u, parity, omega, gprime, dtau, mu0, view_m
 
     def homogeneous(coef):  # (L, 2N, J) -> TOA up / BOA down at view cosines and nodes
         flat = coef.reshape(-1, coef.shape[-1])
-        return k_up @ flat, k_dn @ flat, top_q @ coef[0], bot_q @ coef[-1]
+        return k_up @ flat, k_dn @ flat, _mm(top_q, coef[0]), _mm(bot_q, coef[-1])
 
     # Beam (unit fbeam): the only part that depends on mu0
     zpb = zp * beam_top[:, None]  # particular at layer top
@@ -449,7 +503,7 @@ def _solve_mode(m, ylm_q, ylm_0, ylm_u, parity, omega, gprime, dtau, mu0, view_m
     rhs_top = jnp.concatenate([jnp.zeros((1, n), dt), zmb_bot[:-1]], axis=0) - zmb  # (L, N)
     rhs_bot = jnp.concatenate([zpb[1:], jnp.zeros((1, n), dt)], axis=0) - zpb_bot
     surf_beam = albedo_bc * m0f * mu0 * jnp.exp(-tau_cum[-1] / mu0) / jnp.pi
-    rhs_bot = rhs_bot.at[-1].set(surf_beam - zpb_bot[-1] + refl @ zmb_bot[-1])
+    rhs_bot = rhs_bot.at[-1].set(surf_beam - zpb_bot[-1] + _mv(refl, zmb_bot[-1]))
     beam_rhs = jnp.concatenate([rhs_top, rhs_bot], axis=1)  # (L, 2N)
     # diffuse sources (isotropic radiance at the top, isotropic radiance leaving the surface):
     # no mu0 in them either

@@ -87,6 +87,7 @@ BMM_BCAST_MAX_ND = 512
 
 
 def _small(i, k, j, nodiff=False, dtype=np.float64):
+    """Whether the product of an (i, k) and a (k, j) block takes the broadcast form."""
     if jnp.finfo(dtype).eps > 1e-10:
         # float32 keeps every product as ``@``: its gradient for a conservative layer is
         # rounding-limited (see _mode_eigen), and the broadcast form's other summation order

@@ -15,8 +15,6 @@ sweeps and reports the largest remaining off-diagonal element and eigenvalue err
 
 from __future__ import annotations
 
-import time
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -24,15 +22,7 @@ from jax._src.lax.linalg import EighImplementation
 
 jax.config.update("jax_enable_x64", True)
 
-
-def _median_s(fn, x, reps=20):
-    jax.block_until_ready(fn(x))
-    ts = []
-    for _ in range(reps):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn(x))
-        ts.append(time.perf_counter() - t0)
-    return float(np.median(ts))
+from pmastro.bench.planeparallel import _median_time  # noqa: E402
 
 
 def _tournament(x, h, axis):
@@ -89,7 +79,7 @@ def main():
             f = jax.jit(lambda y, impl=impl: jax.lax.linalg.eigh(
                 y, implementation=impl, symmetrize_input=False))
             try:
-                s = _median_s(f, x)
+                s = _median_time(f, (x,), 20)
                 row.append(f"{impl.name if impl else 'default'} {1e6 * s / batch:.2f} us each")
             except NotImplementedError as e:
                 row.append(f"{impl.name}: {e}")
@@ -101,7 +91,8 @@ def main():
             ev, _, rest = (np.asarray(r) for r in f(x))
             off = np.max(np.abs(rest - rest * np.eye(n))) / scale
             err = np.max(np.abs(np.sort(ev, axis=1) - ref)) / scale
-            print(f"    plain-JAX Jacobi, {sweeps} sweeps: {1e6 * _median_s(f, x) / batch:.2f} us "
+            us = 1e6 * _median_time(f, (x,), 20) / batch
+            print(f"    plain-JAX Jacobi, {sweeps} sweeps: {us:.2f} us "
                   f"each; off-diagonal left {off:.1e}, eigenvalue error {err:.1e}", flush=True)
 
 

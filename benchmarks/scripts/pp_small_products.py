@@ -10,28 +10,17 @@ Each timing is one jitted call of ten products of the same shape (distinct opera
 
 from __future__ import annotations
 
-import time
-
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 jax.config.update("jax_enable_x64", True)
 
+from pmastro.bench.planeparallel import _median_time  # noqa: E402
 from pmastro.planeparallel._solver import _small  # noqa: E402
 
 SHAPES = [(4, 4, 4), (4, 4, 1), (4, 8, 8), (8, 4, 4), (8, 8, 8), (8, 8, 1), (8, 16, 16),
           (16, 16, 1), (16, 16, 16)]
-
-
-def _median_us(f, *args, reps=60):
-    jax.block_until_ready(f(*args))
-    ts = []
-    for _ in range(reps):
-        t0 = time.perf_counter()
-        jax.block_until_ready(f(*args))
-        ts.append(time.perf_counter() - t0)
-    return 1e6 * float(np.median(ts))
 
 
 def _ten(mm):
@@ -49,8 +38,8 @@ def main():
         for i, k, j in SHAPES:
             a = jnp.asarray(rng.standard_normal((batch, i, k)))
             bs = [jnp.asarray(rng.standard_normal((batch, k, j))) for _ in range(10)]
-            t_dot = _median_us(_ten(jnp.matmul), a, bs) / 10
-            t_bc = _median_us(_ten(bcast), a, bs) / 10
+            t_dot = 1e6 * _median_time(_ten(jnp.matmul), (a, bs), 60) / 10
+            t_bc = 1e6 * _median_time(_ten(bcast), (a, bs), 60) / 10
             use = "broadcast" if _small(i, k, j) else "@"
             print(f"| {batch} | ({i}, {k}, {j}) | {t_dot:.2f} | {t_bc:.2f} | "
                   f"{t_dot / t_bc:.2f} | {use} |", flush=True)

@@ -72,11 +72,12 @@ IMS_AUREOLE_DEG = 10.0
 
 # Products of small matrices batched over layers (and, under vmap, modes and solar cosines):
 # XLA:CPU runs a batched ``dot`` with a 4-row or 4-deep matrix (nstr = 8) matrix by matrix, at
-# ~0.1 us each, several times a fused broadcast-multiply-sum over the whole batch. ``_mm`` and
-# ``_mv`` write such products (i or k at most BMM_SMALL, i k j at most BMM_BCAST_MAX) that way
-# and leave the others to ``@``: at nstr 16 the broadcast form made the solver slower (the
-# reduction fusions then recompute their producers, and the gradient's transposed products
-# reduce over a non-minor axis). Measured: benchmarks/RESULTS_planeparallel.md (2026-12-20).
+# 0.14 us each in a batch of 640, several times a fused broadcast-multiply-sum over the whole
+# batch. ``_mm`` and ``_mv`` write such products (i or k at most BMM_SMALL, i k j at most
+# BMM_BCAST_MAX) that way and leave the others to ``@``: at nstr 16 the broadcast form made the
+# solver slower (likely: the reduction fusions then recompute their producers, and the
+# gradient's transposed products reduce over a non-minor axis). Measured:
+# benchmarks/RESULTS_planeparallel.md (2026-12-20).
 BMM_SMALL = 4
 BMM_BCAST_MAX = 512
 # The same for products that are never differentiated (``nodiff``: the block elimination and its
@@ -162,7 +163,7 @@ def _cholesky_eigh(p, r, nodiff=False):
     """``P = L L^T`` (Cholesky, plain JAX) and ``L^T R L = Y diag(ev) Y^T`` (one batched
     ``eigh``) for symmetric ``p`` and ``r`` (L, N, N): returns ``ev, L, L^-1, Y``."""
     lc, lc_inv = jax.vmap(cholesky_inv)(p)
-    cmat = _mm(_mm(jnp.swapaxes(lc, 1, 2), r, nodiff), lc, nodiff)
+    cmat = _mm(_mm(jnp.swapaxes(lc, 1, 2), r, nodiff=nodiff), lc, nodiff=nodiff)
     ev, yv = jnp.linalg.eigh(0.5 * (cmat + jnp.swapaxes(cmat, 1, 2)))
     return ev, lc, lc_inv, yv
 
@@ -181,7 +182,7 @@ def _eig_pair(p, r):
     C_ij / (ev_j - ev_i)`` off the diagonal and ``G_jj = (A1)_jj / 2`` keeps the scaling
     ``Vr^T R Vr = diag(ev)`` (and ``Vl^T Vr = I``) to first order."""
     ev, lc, lc_inv, yv = _cholesky_eigh(p, r, nodiff=True)
-    return ev, _mm(lc, yv, True), _mm(jnp.swapaxes(lc_inv, 1, 2), yv, True)
+    return ev, _mm(lc, yv, nodiff=True), _mm(jnp.swapaxes(lc_inv, 1, 2), yv, nodiff=True)
 
 
 @_eig_pair.defjvp
@@ -303,18 +304,18 @@ def _block_tridiag_factor(low_top, diag, up_bot):
     low_top = low_top.at[0].set(0.0)
     up_bot = up_bot.at[-1].set(0.0)
     s_inv = jax.vmap(inv)(diag[:, n:, n:])  # (L, n, n)
-    w = _mm(s_inv, diag[:, n:, :n], True)  # S^-1 R (unchanged by elimination)
+    w = _mm(s_inv, diag[:, n:, :n], nodiff=True)  # S^-1 R (unchanged by elimination)
 
     def fwd(g_prev, inp):
         lo, di, up, si, wi = inp
-        pq = di[:n] - _mm(lo, g_prev, True)  # (n, 2n): [P Q], the top block rows
-        qsw = _mm(pq[:, n:], jnp.concatenate([si, wi], axis=1), True)  # [Q S^-1, Q S^-1 R]
+        pq = di[:n] - _mm(lo, g_prev, nodiff=True)  # (n, 2n): [P Q], the top block rows
+        qsw = _mm(pq[:, n:], jnp.concatenate([si, wi], axis=1), nodiff=True)  # [Q S^-1, ..R]
         z_inv = inv(pq[:, :n] - qsw[:, n:])
-        zv = _mm(z_inv, qsw[:, :n], True)
-        wz = _mm(wi, jnp.concatenate([z_inv, zv], axis=1), True)
+        zv = _mm(z_inv, qsw[:, :n], nodiff=True)
+        wz = _mm(wi, jnp.concatenate([z_inv, zv], axis=1), nodiff=True)
         right = jnp.concatenate([-zv, si + wz[:, n:]], axis=0)  # D^-1[:, n:]
         d_inv = jnp.concatenate([jnp.concatenate([z_inv, -wz[:, :n]], axis=0), right], axis=1)
-        g = _mm(right, up, True)
+        g = _mm(right, up, nodiff=True)
         return g, (d_inv, g)
 
     _, (d_inv, g) = jax.lax.scan(fwd, jnp.zeros((2 * n, 2 * n), diag.dtype),
@@ -330,15 +331,15 @@ def _block_tridiag_apply(fac, rhs):
 
     def fwd(y_prev, inp):
         lo, di, rh = inp
-        y = _mm(di, rh - jnp.concatenate([_mm(lo, y_prev, True), jnp.zeros_like(rh[n:])],
-                                         axis=0), True)
+        ly = jnp.concatenate([_mm(lo, y_prev, nodiff=True), jnp.zeros_like(rh[n:])], axis=0)
+        y = _mm(di, rh - ly, nodiff=True)
         return y, y
 
     _, y = jax.lax.scan(fwd, jnp.zeros(rhs.shape[1:], rhs.dtype), (low_top, d_inv, rhs))
 
     def bwd(x_next, inp):
         gi, yi = inp
-        x = yi - _mm(gi, x_next, True)
+        x = yi - _mm(gi, x_next, nodiff=True)
         return x, x
 
     _, xs = jax.lax.scan(bwd, jnp.zeros_like(y[0]), (g, y), reverse=True)
@@ -355,7 +356,7 @@ def _block_tridiag_apply_t(fac, rhs):
 
     def fwd(w_prev, inp):
         gp, rh = inp
-        w = rh - _mm(jnp.swapaxes(gp, 0, 1), w_prev, True)
+        w = rh - _mm(jnp.swapaxes(gp, 0, 1), w_prev, nodiff=True)
         return w, w
 
     _, w = jax.lax.scan(fwd, jnp.zeros(rhs.shape[1:], rhs.dtype), (g_prev, rhs))
@@ -363,8 +364,8 @@ def _block_tridiag_apply_t(fac, rhs):
 
     def bwd(z_next, inp):
         di, lt, wr = inp
-        z = _mm(jnp.swapaxes(di, 0, 1), wr - _mm(jnp.swapaxes(lt, 0, 1), z_next[:n], True),
-                True)
+        lz = _mm(jnp.swapaxes(lt, 0, 1), z_next[:n], nodiff=True)
+        z = _mm(jnp.swapaxes(di, 0, 1), wr - lz, nodiff=True)
         return z, z
 
     _, z = jax.lax.scan(bwd, jnp.zeros_like(w[0]), (d_inv, lt_next, w), reverse=True)

@@ -9,9 +9,11 @@ c4:MODE_CHUNK=4,MODE_CHUNK_FROM=0 c8:MODE_CHUNK=8,MODE_CHUNK_FROM=0``. Every var
 from the module's defaults; JAX's caches are cleared between variants; the timed calls are
 interleaved (11 rounds) so that a drift in the machine's speed hits all variants alike. Prints
 each variant's largest relative difference of the TOA reflectance from the first variant and
-the median time per solve under lax.map over the wavelengths (the faster batching at 40 layers).
+the median time per solve under lax.map over the wavelengths (the faster batching at 40 layers),
+and the time each variant took to trace and compile.
 ``--grad`` times instead the gradient the benchmark times (reverse mode of the summed outputs
-w.r.t. every leaf of each wavelength's layers and its albedo).
+w.r.t. every leaf of each wavelength's layers and its albedo). A constant of another module of
+``pmastro.planeparallel`` is named with its module, e.g. ``_api.STACK_PHASES=False``.
 """
 
 from __future__ import annotations
@@ -25,9 +27,20 @@ import numpy as np
 
 jax.config.update("jax_enable_x64", True)
 
+from pmastro import planeparallel  # noqa: E402
 from pmastro.bench.planeparallel import DPHI, VIEW_MU, _scalar, shared_inputs_40  # noqa: E402
 from pmastro.planeparallel import _solver as S  # noqa: E402
 from pmastro.planeparallel import solve  # noqa: E402
+
+
+def _owner(name):
+    """(module, attribute) for ``CONST`` (in ``_solver``) or ``_module.CONST``."""
+    mod, _, attr = name.rpartition(".")
+    return (getattr(planeparallel, mod) if mod else S), attr
+
+
+def _set(name, value):
+    setattr(*_owner(name), value)
 
 
 def main():
@@ -39,13 +52,13 @@ def main():
     for spec in args[1:]:
         name, _, kv = spec.partition(":")
         variants[name] = {k: eval(v) for k, v in (i.split("=") for i in kv.split(",") if i)}
-    defaults = {k: getattr(S, k) for d in variants.values() for k in d}
+    defaults = {k: getattr(*_owner(k)) for d in variants.values() for k in d}
     xs, mu0s, alb = shared_inputs_40()
     for nstr in nstrs:
         fns = {}
         for name, consts in variants.items():
             for k, v in {**defaults, **consts}.items():
-                setattr(S, k, v)
+                _set(k, v)
             jax.clear_caches()
 
             def f(lay, m, al, nstr=nstr):
@@ -64,9 +77,12 @@ def main():
             def fn(x, m, al, one=one):
                 return jax.lax.map(lambda t: one(t[0], m, t[1]), (x, al))
 
+            t0 = time.perf_counter()
             fns[name] = jax.jit(fn).lower(xs, mu0s, alb).compile()
+            print(f"nstr {nstr} {name}: traced and compiled in {time.perf_counter() - t0:.1f} s",
+                  flush=True)
         for k, v in defaults.items():
-            setattr(S, k, v)
+            _set(k, v)
         ref = None
         for name, fn in fns.items():
             out = jax.block_until_ready(fn(xs, mu0s, alb))

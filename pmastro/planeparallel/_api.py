@@ -50,6 +50,24 @@ def _is_traced(x) -> bool:
     return isinstance(x, jax.core.Tracer)
 
 
+# Evaluate layers whose phase functions share one structure as one batch (Layers._per_layer);
+# False: one evaluation per layer (for before/after timings, benchmarks/scripts/pp_variants.py)
+STACK_PHASES = True
+
+
+def _stacked(phases):
+    """The phase functions as one pytree whose leaves have a leading layer axis, or None where
+    their structures or leaf shapes differ."""
+    flat = [jax.tree_util.tree_flatten(p) for p in phases]
+    tdef = flat[0][1]
+    if any(td != tdef for _, td in flat):
+        return None
+    cols = list(zip(*(leaves for leaves, _ in flat), strict=True))
+    if any(len({(jnp.shape(x), jnp.result_type(x)) for x in col}) > 1 for col in cols):
+        return None
+    return jax.tree_util.tree_unflatten(tdef, [jnp.stack(col) for col in cols])
+
+
 def _leaf_phases(p):
     from ..phase import Mixture
 
@@ -116,10 +134,27 @@ class Layers(eqx.Module):
     def n_layers(self) -> int:
         return self.tau.shape[0]
 
+    def _per_layer(self, f):
+        """``f(phase)`` for every layer's phase function, stacked: (L,) + the shape of one.
+
+        One phase object for all layers is evaluated once. Layers whose phase functions share
+        one structure (the same kinds and components, leaves of equal shape: every
+        :class:`~pmastro.planeparallel.Atmosphere` column) are evaluated as one batch, ``vmap``
+        over their stacked leaves, instead of once per layer: on a 40-layer column ~40x fewer
+        small operations, in the forward pass and in its reverse mode."""
+        phases = self.phase
+        if all(p is phases[0] for p in phases):
+            one = f(phases[0])
+            return jnp.broadcast_to(one[None], (len(phases),) + one.shape)
+        stacked = _stacked(phases) if STACK_PHASES else None
+        if stacked is None:
+            return jnp.stack([f(p) for p in phases])
+        return jax.vmap(f)(stacked)
+
     def moments(self, n: int):
         """Moments chi_0..chi_{n-1} per layer, shape (L, n)."""
         if self.phase is not None:
-            return jnp.stack([p.legendre(n) for p in self.phase])
+            return self._per_layer(lambda p: p.legendre(n))
         return self.pmom[:, :n]
 
     def default_n_moments(self, nstr: int) -> int:
@@ -148,7 +183,7 @@ class Layers(eqx.Module):
     def phase_values(self, cos_theta, n_moments: int):
         """Exact phase function, DISORT normalisation (4 pi p), per layer: (L,) + cos.shape."""
         if self.phase is not None:
-            return 4.0 * jnp.pi * jnp.stack([p.eval(cos_theta) for p in self.phase])
+            return 4.0 * jnp.pi * self._per_layer(lambda p: p.eval(cos_theta))
         pm = self.pmom
         pl = legendre(cos_theta, pm.shape[1])
         ls = 2.0 * jnp.arange(pm.shape[1]) + 1.0

@@ -2,13 +2,15 @@
 40-layer batch (8 wavelengths x 8 mu0, lax.map over wavelengths), self time per top-level op.
 
     python benchmarks/scripts/pp_profile.py [--nstr 16] [--grad] [--top 25] [--vmap] [--by-line]
+        [--set _api.STACK_PHASES=False ...]
 
 Writes the trace under a temporary folder and prints, per call, each top-level XLA op's self
 time (nested while-loop bodies are charged to their loop) and its share of the total.
 ``--by-line`` charges every op, loop bodies included, to the innermost pmastro source line it
 was traced from (the stack-frame tables of the compiled HLO) and prints how many times ops of
 that line ran per call: on XLA:CPU many small ops cost more than their arithmetic. ``--vmap``
-vmaps over the wavelengths instead of mapping over them.
+vmaps over the wavelengths instead of mapping over them. ``--set MODULE.CONST=VALUE`` sets a
+module constant of ``pmastro.planeparallel`` before tracing (as ``pp_variants.py``).
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ import jax.numpy as jnp
 
 jax.config.update("jax_enable_x64", True)
 
+from pmastro import planeparallel  # noqa: E402
 from pmastro.bench.planeparallel import DPHI, VIEW_MU, _scalar, shared_inputs_40  # noqa: E402
 from pmastro.planeparallel import solve  # noqa: E402
 
@@ -107,7 +110,12 @@ def main():
     ap.add_argument("--top", type=int, default=25)
     ap.add_argument("--vmap", action="store_true", help="vmap over wavelengths, not lax.map")
     ap.add_argument("--by-line", action="store_true", help="charge ops to pmastro source lines")
+    ap.add_argument("--set", action="append", default=[], metavar="MODULE.CONST=VALUE")
     a = ap.parse_args()
+    for spec in a.set:
+        name, _, value = spec.partition("=")
+        mod, _, attr = name.rpartition(".")
+        setattr(getattr(planeparallel, mod or "_solver"), attr, eval(value))
     xs, mu0s, alb = shared_inputs_40()
 
     def f(lay, m, alb):

@@ -6,7 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pmastro.phase import HenyeyGreenstein, Isotropic, Rayleigh, mix
+from pmastro.phase import DoubleHG, HenyeyGreenstein, Isotropic, Rayleigh, mix
 from pmastro.planeparallel import Atmosphere, Layers, _api
 
 COS = jnp.linspace(-1.0, 1.0, 7).reshape(1, 7)
@@ -27,6 +27,13 @@ def _check(layers, n=33):
 
 def test_atmosphere_column_is_stacked_and_equal_to_per_layer():
     lay = Atmosphere(aerosol_phase=HenyeyGreenstein(0.8), n_layers=12).layers(450.0)
+    assert _api._stacked(lay.phase) is not None
+    _check(lay)
+
+
+def test_double_hg_layers_are_stacked_and_equal_to_per_layer():
+    phases = tuple(DoubleHG(0.9 - 0.1 * i, -0.4 + 0.1 * i, 0.8) for i in range(4))
+    lay = Layers(jnp.ones(4), jnp.full(4, 0.95), phase=phases)
     assert _api._stacked(lay.phase) is not None
     _check(lay)
 

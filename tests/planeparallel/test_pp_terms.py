@@ -20,7 +20,7 @@ def test_formula_rebuilds_direct_solve(cid, albedo):
     inp = CASES[cid]["inputs"]
     lay = layers_from_components(inp["layers"])
     kw = dict(mu0=inp["mu0"], view_mu=inp["view_mu"], view_dphi_deg=inp["view_dphi_deg"],
-              nstr=16)
+              nstr=8)
     terms = solve(lay, albedo=0.0, **kw)
     direct = solve(lay, albedo=albedo, surface="direct", **kw)
     rebuilt = (np.asarray(terms.path_reflectance) + albedo * float(terms.T_mu0_total)

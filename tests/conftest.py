@@ -1,8 +1,28 @@
-"""Test configuration: float64 unless JAX_ENABLE_X64=0 (the float32 leg)."""
+"""Test configuration: float64 unless JAX_ENABLE_X64=0 (the float32 leg), and XLA:CPU's loop
+emitters instead of its fusion emitters unless PMASTRO_TEST_XLA=stock.
+
+Most of the suite's time is XLA compilation of distinct programs (a per-run persistent
+compilation cache found no program compiled twice in one process: 0 hits in 98 writes over four
+plane-parallel test files, 2026-12-21). ``--xla_cpu_use_fusion_emitters=false`` compiles the
+plane-parallel solver's program in about 0.6x the time (7.3 against 12.0 s for the 40-layer
+column at nstr 8), and the five slowest test files ran 1.33x and 1.53x faster with it (two A/B
+runs on the two cores at once, cores swapped between them). The flag only chooses how XLA turns
+the same HLO into machine code; results differ in the last bits (summation order), which the
+tests' bounds must allow anyway. It must be in the environment before JAX creates its CPU
+client, so it is set here, before any test runs, and is inherited by the tests' subprocesses.
+``PMASTRO_TEST_XLA=stock`` runs the suite with XLA's default emitters (what a user's process
+gets unless it sets the flag itself).
+"""
 
 import os
 
-import jax
+_EMITTERS = "--xla_cpu_use_fusion_emitters=false"
+if os.environ.get("PMASTRO_TEST_XLA", "legacy") != "stock":
+    _flags = os.environ.get("XLA_FLAGS", "")
+    if "xla_cpu_use_fusion_emitters" not in _flags:
+        os.environ["XLA_FLAGS"] = f"{_flags} {_EMITTERS}".strip()
+
+import jax  # noqa: E402
 
 X64 = os.environ.get("JAX_ENABLE_X64", "1") not in ("0", "false", "False")
 jax.config.update("jax_enable_x64", X64)

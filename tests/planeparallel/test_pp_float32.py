@@ -9,11 +9,18 @@ rounding, largest where TMS subtracts two close single-scattering terms); R + T 
 for ssa = 1 at tau 50 (the guard's absorption) and 8e-5 at tau 1e-8; gradients within 3e-3 of
 float64 (largest for the ssa = 1 layer and g). The bounds below are about twice those.
 
-That gradient is rounding-limited: forming the eigenbasis inverse V^-1 by another product
-order (the same matrix) moved d/d ssa of the ssa = 1 layer to 8.7e-3 of float64 (2026-12-20),
-above the bound. float32 therefore keeps the solver's former eigen path bit for bit
-(``_solver._mode_eigen``); float64 takes ``_solver._eig_pair``, whose gradients agree with the
-former path to ~1e-15 (test_pp_eig_jvp.py).
+d/d ssa of the ssa = 1 layer is rounding-limited, and no float32 bound tighter than its
+rounding can hold for it: in float32 that layer's 1 - w' is the guard, 1e-5, held to a relative
+float32 eps / 1e-5 = 1.2e-2, and the small eigenvalue k^2 ~ 3 (1 - w') comes out of matrix
+entries of order 1 with an absolute error of order eps, i.e. a relative one of order
+eps / 1e-5 again. Equally valid evaluation orders of the same formulas moved that one derivative
+between 3e-3 and 8.7e-3 of float64: forming V^-1 by another product order (the same matrix)
+gave 8.7e-3 (2026-12-20); XLA's loop emitters (``--xla_cpu_use_fusion_emitters=false``, which
+tests/conftest.py sets) give 7.2e-3 (2026-12-21). That derivative is therefore held to
+2 eps / SSA_GUARD_F32 (2.4e-2), the others to 7e-3 (measured: 4e-5 to 3e-3). float32 keeps
+the solver's former eigen path (``_solver._mode_eigen``); float64 takes
+``_solver._eig_pair``, whose gradients agree with the former path to ~1e-15
+(test_pp_eig_jvp.py).
 """
 
 import json
@@ -64,7 +71,17 @@ def test_float32_hard_cases(f32):
 def test_float32_gradients_match_float64(f32):
     from _float32_check import grad_args, grad_loss
 
-    ref = jax.grad(grad_loss, argnums=(0, 1, 2, 3))(*grad_args())
+    from pmastro.planeparallel._solver import SSA_GUARD_F32
+
+    args = grad_args()
+    ref = jax.grad(grad_loss, argnums=(0, 1, 2, 3))(*args)
     assert f32["grad_finite"]
-    for got, want in zip(f32["grads"], ref, strict=True):
-        np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=7e-3)
+    conservative = np.asarray(args[1]) == 1.0  # the ssa = 1 layer (grad_args: ssa 0.9, 1.0)
+    assert conservative.sum() == 1
+    for i, (got, want) in enumerate(zip(f32["grads"], ref, strict=True)):
+        got, want = np.asarray(got), np.asarray(want)
+        if i == 1:  # d/d ssa: the conservative layer's entry is rounding-limited (docstring)
+            bound = 2.0 * float(np.finfo(np.float32).eps) / SSA_GUARD_F32
+            np.testing.assert_allclose(got[conservative], want[conservative], rtol=bound)
+            got, want = got[~conservative], want[~conservative]
+        np.testing.assert_allclose(got, want, rtol=7e-3)

@@ -2,7 +2,31 @@
 
 from __future__ import annotations
 
+import os
 import sys
+
+# ``pmastro planeparallel`` is compile-bound (up to three stream counts per case, each a new
+# program): XLA:CPU's loop emitters compile the solver in ~0.55x the time, with outputs equal to
+# 1.2e-13 (benchmarks/RESULTS_xla.md). An XLA_FLAGS that names the flag itself wins.
+LOOP_EMITTERS = "--xla_cpu_use_fusion_emitters=false"
+
+
+def use_loop_emitters() -> bool:
+    """Put ``LOOP_EMITTERS`` into XLA_FLAGS for this process, unless XLA_FLAGS already names
+    the flag or JAX's CPU client exists (it reads XLA_FLAGS once, when it is created). Returns
+    whether the loop emitters are in effect."""
+    flags = os.environ.get("XLA_FLAGS", "")
+    if "xla_cpu_use_fusion_emitters" in flags:
+        return LOOP_EMITTERS in flags.split()
+    try:
+        from jax._src.xla_bridge import backends_are_initialized
+    except ImportError:  # (a private helper of jax 0.9: without it, assume the client exists)
+        return False
+    if backends_are_initialized():  # too late: the client was made with the flags it had
+        return False
+    os.environ["XLA_FLAGS"] = f"{flags} {LOOP_EMITTERS}".strip()
+    return True
+
 
 USAGE = """usage: pmastro {render,bench,planeparallel,dehaze,fit,sample,demo} ...
 
@@ -29,6 +53,7 @@ def main(argv=None) -> int:
     elif cmd == "demo":
         from .demo import main as m
     elif cmd == "planeparallel":
+        use_loop_emitters()
         from .planeparallel._cli import main as m
     elif cmd == "dehaze":
         from .dehaze.cli import main as m

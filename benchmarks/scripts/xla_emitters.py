@@ -1,0 +1,184 @@
+"""XLA:CPU's default (fusion) emitters against its loop emitters
+(``XLA_FLAGS=--xla_cpu_use_fusion_emitters=false``, what tests/conftest.py sets for the test run):
+compile time of the plane-parallel solver, and the wall time of test files.
+
+    python benchmarks/scripts/xla_emitters.py compile [--nstr 8,16] [--rounds 2]
+    python benchmarks/scripts/xla_emitters.py tests FILE [FILE ...]
+    python benchmarks/scripts/xla_emitters.py cli CASES.json [--every 7] [--rounds 2]
+        [-- CLI ARGS ...]
+
+``compile``: one subprocess per setting and round, the settings alternating (ABAB), each pinned
+to core 0; in each, the XLA compilation of the one-column solve (``_api._solve_impl``, Lambertian
+surface, albedo 0.25) of the shared DISORT case d_earthlike_450nm (40 layers) at each stream
+count, after lowering (tracing is not counted), and the HLO instruction count.
+``tests``: the test files under both settings at once, one pytest process per core (cores 0 and
+1), then again with the cores swapped, so that a drift of the machine's speed hits both alike;
+prints each run's wall time and pytest's own time.
+``cli``: ``pmastro planeparallel CASES.json -o OUT.json`` (with ``--every N``: every N-th case of
+CASES.json) under both settings, alternating, on core 0; wall time of each run, and the largest
+relative difference of the outputs between the two settings (over every number in ``outputs``
+larger than 1e-12). The flag must be in the environment before JAX starts, hence the
+subprocesses.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import pathlib
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+
+FLAG = "--xla_cpu_use_fusion_emitters=false"
+# the default named explicitly: pmastro's CLI adds FLAG to an XLA_FLAGS that does not name it
+SETTINGS = {"default emitters": "--xla_cpu_use_fusion_emitters=true", "loop emitters": FLAG}
+ROOT = pathlib.Path(__file__).resolve().parents[2]
+
+_CHILD = r"""
+import sys, time
+sys.path.insert(0, "tests/planeparallel")
+import jax
+jax.config.update("jax_enable_x64", True)
+from _pp_common import load_cases
+from pmastro.planeparallel import _api, layers_from_components
+inp = {c["id"]: c for c in load_cases()}["d_earthlike_450nm"]["inputs"]
+lay = layers_from_components(inp["layers"])
+kw = dict(mu0=inp["mu0"], view_mu=inp["view_mu"], view_dphi_deg=inp["view_dphi_deg"], albedo=0.25)
+for nstr in [int(x) for x in sys.argv[1].split(",")]:
+    args, st = _api._checked_inputs(lay, (nstr,), None, None, "direct", **kw)
+    f = jax.jit(lambda lay, *a, st=st: _api._solve_impl(lay, *a, **st[0], surface="direct",
+                                                        corrections=True))
+    lowered = f.lower(lay, *args)
+    t0 = time.perf_counter()
+    c = lowered.compile()
+    dt = time.perf_counter() - t0
+    n = sum(1 for line in c.as_text().splitlines() if " = " in line)
+    print(f"RESULT {nstr} {dt:.3f} {n}", flush=True)
+"""
+
+
+def _env(flags):
+    env = dict(os.environ)
+    env["XLA_FLAGS"] = flags
+    env["PMASTRO_TEST_XLA"] = "stock"  # the tests' conftest must not add the flag itself
+    return env
+
+
+def compile_times(nstrs, rounds):
+    res = {name: {n: [] for n in nstrs} for name in SETTINGS}
+    for r in range(rounds):
+        for name, flags in SETTINGS.items():
+            out = subprocess.run(["taskset", "-c", "0", sys.executable, "-c", _CHILD,
+                                  ",".join(map(str, nstrs))], cwd=ROOT, env=_env(flags),
+                                 capture_output=True, text=True, check=True).stdout
+            for line in out.splitlines():
+                if line.startswith("RESULT"):
+                    _, n, dt, count = line.split()
+                    res[name][int(n)].append(float(dt))
+                    print(f"round {r + 1} {name} nstr {n}: compile {float(dt):.2f} s, "
+                          f"{count} HLO instructions", flush=True)
+    print("\n| nstr | default emitters: compile [s] (rounds) | loop emitters | loop / default "
+          "(medians) |\n| --- | --- | --- | --- |")
+    for n in nstrs:
+        d, lp = (res[k][n] for k in SETTINGS)
+        fmt = lambda v: ", ".join(f"{x:.1f}" for x in v)
+        print(f"| {n} | {fmt(d)} | {fmt(lp)} | "
+              f"{statistics.median(lp) / statistics.median(d):.2f} |")
+
+
+def test_times(files):
+    rows = []
+    for swap in (False, True):
+        procs = []
+        for i, (name, flags) in enumerate(SETTINGS.items()):
+            core = (i + swap) % 2
+            cmd = ["taskset", "-c", str(core), sys.executable, "-m", "pytest", "-q",
+                   "-p", "no:cacheprovider", "-m", "not slow", *files]
+            log = tempfile.TemporaryFile("w+")  # not a pipe: a full pipe would stall the run
+            procs.append((name, core, time.perf_counter(), log,
+                          subprocess.Popen(cmd, cwd=ROOT, env=_env(flags), stdout=log,
+                                           stderr=subprocess.STDOUT, text=True)))
+        ends = {}
+        while len(ends) < len(procs):  # each run's own end (communicate() would wait in order)
+            for name, _, _, _, p in procs:
+                if name not in ends and p.poll() is not None:
+                    ends[name] = time.perf_counter()
+            time.sleep(0.2)
+        for name, core, t0, log, _ in procs:
+            log.seek(0)
+            out = log.read()
+            log.close()
+            rows.append((name, core, ends[name] - t0, out.strip().splitlines()[-1]))
+            print(f"{name} on core {core}: {rows[-1][2]:.0f} s ({rows[-1][3]})", flush=True)
+    return rows
+
+
+def _numbers(x):
+    if isinstance(x, dict):
+        for v in x.values():
+            yield from _numbers(v)
+    elif isinstance(x, list):
+        for v in x:
+            yield from _numbers(v)
+    elif isinstance(x, (int, float)) and not isinstance(x, bool):
+        yield float(x)
+
+
+def cli_times(cases, rounds, extra, every=1):
+    import json
+
+    times = {name: [] for name in SETTINGS}
+    outs = {}
+    with tempfile.TemporaryDirectory() as d:
+        if every > 1:
+            sub = [c for i, c in enumerate(json.loads(pathlib.Path(cases).read_text()))
+                   if i % every == 0]
+            cases = str(pathlib.Path(d) / "cases.json")
+            pathlib.Path(cases).write_text(json.dumps(sub))
+        for r in range(rounds):
+            for i, (name, flags) in enumerate(SETTINGS.items()):
+                out = pathlib.Path(d) / f"out{i}.json"
+                t0 = time.perf_counter()
+                subprocess.run(["taskset", "-c", "0", sys.executable, "-m", "pmastro",
+                                "planeparallel", cases, "-o", str(out), *extra], cwd=ROOT,
+                               env=_env(flags), check=True, capture_output=True)
+                times[name].append(time.perf_counter() - t0)
+                outs[name] = [c["outputs"] for c in json.loads(out.read_text())]
+                print(f"round {r + 1} {name}: {times[name][-1]:.1f} s", flush=True)
+    a, b = (list(_numbers(outs[k])) for k in SETTINGS)
+    diff = max((abs(x - y) / abs(y) for x, y in zip(a, b, strict=True) if abs(y) > 1e-12),
+               default=0.0)
+    med = {k: statistics.median(v) for k, v in times.items()}
+    print(f"medians: default {med['default emitters']:.1f} s, loop {med['loop emitters']:.1f} s "
+          f"(loop / default {med['loop emitters'] / med['default emitters']:.2f}); largest "
+          f"relative difference of the outputs {diff:.1e}")
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    sub = ap.add_subparsers(dest="what", required=True)
+    c = sub.add_parser("compile")
+    c.add_argument("--nstr", default="8,16")
+    c.add_argument("--rounds", type=int, default=2)
+    t = sub.add_parser("tests")
+    t.add_argument("files", nargs="+")
+    k = sub.add_parser("cli")
+    k.add_argument("cases")
+    k.add_argument("--rounds", type=int, default=2)
+    k.add_argument("--every", type=int, default=1)
+    k.add_argument("extra", nargs="*", help="more arguments for the CLI (after --)")
+    a = ap.parse_args(argv)
+    if a.what == "compile":
+        compile_times([int(x) for x in a.nstr.split(",")], a.rounds)
+    elif a.what == "tests":
+        test_times(a.files)
+    else:
+        cli_times(a.cases, a.rounds, a.extra, a.every)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

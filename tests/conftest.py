@@ -2,16 +2,15 @@
 emitters instead of its fusion emitters unless PMASTRO_TEST_XLA=stock.
 
 Most of the suite's time is XLA compilation of distinct programs (a per-run persistent
-compilation cache found no program compiled twice in one process: 0 hits in 98 writes over four
-plane-parallel test files, 2026-12-21). ``--xla_cpu_use_fusion_emitters=false`` compiles the
+compilation cache, tried ad hoc on four plane-parallel test files, had no hit: no program is
+compiled twice in one process). ``--xla_cpu_use_fusion_emitters=false`` compiles the
 plane-parallel solver's program in 0.54-0.59x the time, and the five slowest test files ran
 1.56-1.58x faster with it (benchmarks/RESULTS_xla.md, ``benchmarks/scripts/xla_emitters.py``).
-The flag only chooses how XLA turns
-the same HLO into machine code; results differ in the last bits (summation order), which the
-tests' bounds must allow anyway. It must be in the environment before JAX creates its CPU
-client, so it is set here, before any test runs, and is inherited by the tests' subprocesses.
-``PMASTRO_TEST_XLA=stock`` runs the suite with XLA's default emitters (what a user's process
-gets unless it sets the flag itself).
+The flag only chooses how XLA turns the same HLO into machine code; results differ in the last
+bits (summation order), which the tests' bounds must allow anyway. It must be in the
+environment before JAX creates its CPU client, so it is set here, before any test runs, and is
+inherited by the tests' subprocesses. ``PMASTRO_TEST_XLA=stock`` runs the suite with XLA's
+default emitters (what a user's process gets unless it sets the flag itself).
 """
 
 import os

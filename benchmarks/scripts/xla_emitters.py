@@ -6,6 +6,7 @@ compile time of the plane-parallel solver, and the wall time of test files.
     python benchmarks/scripts/xla_emitters.py tests FILE [FILE ...]
     python benchmarks/scripts/xla_emitters.py cli CASES.json [--every 7] [--rounds 2]
         [-- CLI ARGS ...]
+    python benchmarks/scripts/xla_emitters.py render [SPEC.toml] [--rounds 2]
 
 ``compile``: one subprocess per setting and round, the settings alternating (ABAB), each pinned
 to core 0; in each, the XLA compilation of the one-column solve (``_api._solve_impl``, Lambertian
@@ -17,8 +18,10 @@ prints each run's wall time and pytest's own time.
 ``cli``: ``pmastro planeparallel CASES.json -o OUT.json`` (with ``--every N``: every N-th case of
 CASES.json) under both settings, alternating, on core 0; wall time of each run, and the largest
 relative difference of the outputs between the two settings (over every number in ``outputs``
-larger than 1e-12). The flag must be in the environment before JAX starts, hence the
-subprocesses.
+larger than 1e-12). ``render``: ``pmastro render [SPEC.toml] -o OUT.npy`` (the README's main job
+without a spec) the same way: wall time, the time the command reports for the render, and the
+largest relative difference of the pixels (above 1e-12 of the image's maximum). The flag must be
+in the environment before JAX starts, hence the subprocesses.
 """
 
 from __future__ import annotations
@@ -157,6 +160,36 @@ def cli_times(cases, rounds, extra, every=1):
           f"relative difference of the outputs {diff:.1e}")
 
 
+def render_times(spec, rounds):
+    import re
+
+    import numpy as np
+
+    times = {name: [] for name in SETTINGS}
+    imgs = {}
+    with tempfile.TemporaryDirectory() as d:
+        for r in range(rounds):
+            for i, (name, flags) in enumerate(SETTINGS.items()):
+                out = pathlib.Path(d) / f"img{i}.npy"
+                t0 = time.perf_counter()
+                p = subprocess.run(["taskset", "-c", "0", sys.executable, "-m", "pmastro",
+                                    "render", *([spec] if spec else []), "-o", str(out)],
+                                   cwd=ROOT, env=_env(flags), check=True, capture_output=True,
+                                   text=True)
+                wall = time.perf_counter() - t0
+                m = re.search(r" in ([0-9.]+) s", p.stdout + p.stderr)
+                times[name].append((wall, float(m.group(1)) if m else float("nan")))
+                imgs[name] = np.load(out)
+                print(f"round {r + 1} {name}: {wall:.1f} s wall, render {times[name][-1][1]} s",
+                      flush=True)
+    a, b = (imgs[k].astype(float) for k in SETTINGS)
+    big = np.abs(b) > 1e-12 * np.max(np.abs(b))
+    diff = float(np.max(np.abs(a - b)[big] / np.abs(b)[big]))
+    med = {k: [statistics.median(x) for x in zip(*v, strict=True)] for k, v in times.items()}
+    print(f"medians (wall, render): default {med['default emitters']}, loop "
+          f"{med['loop emitters']}; largest relative pixel difference {diff:.1e}")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     sub = ap.add_subparsers(dest="what", required=True)
@@ -170,8 +203,13 @@ def main(argv=None):
     k.add_argument("--rounds", type=int, default=2)
     k.add_argument("--every", type=int, default=1)
     k.add_argument("extra", nargs="*", help="more arguments for the CLI (after --)")
+    rr = sub.add_parser("render")
+    rr.add_argument("spec", nargs="?")
+    rr.add_argument("--rounds", type=int, default=2)
     a = ap.parse_args(argv)
-    if a.what == "compile":
+    if a.what == "render":
+        render_times(a.spec, a.rounds)
+    elif a.what == "compile":
         compile_times([int(x) for x in a.nstr.split(",")], a.rounds)
     elif a.what == "tests":
         test_times(a.files)

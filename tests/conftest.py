@@ -15,14 +15,13 @@ default emitters (what a user's process gets unless it sets the flag itself).
 
 import os
 
-_EMITTERS = "--xla_cpu_use_fusion_emitters=false"
-if os.environ.get("PMASTRO_TEST_XLA", "legacy") != "stock":
-    _flags = os.environ.get("XLA_FLAGS", "")
-    if "xla_cpu_use_fusion_emitters" not in _flags:
-        os.environ["XLA_FLAGS"] = f"{_flags} {_EMITTERS}".strip()
-
-import jax  # noqa: E402
+import jax
 
 X64 = os.environ.get("JAX_ENABLE_X64", "1") not in ("0", "false", "False")
 jax.config.update("jax_enable_x64", X64)
 jax.config.update("jax_numpy_rank_promotion", "raise")
+
+if os.environ.get("PMASTRO_TEST_XLA", "legacy") != "stock":
+    from pmastro.cli import use_loop_emitters  # (no JAX client exists yet: nothing has run)
+
+    use_loop_emitters()

@@ -35,7 +35,8 @@ import sys
 import tempfile
 import time
 
-FLAG = "--xla_cpu_use_fusion_emitters=false"
+from pmastro.cli import LOOP_EMITTERS as FLAG
+
 # the default named explicitly: pmastro's CLI adds FLAG to an XLA_FLAGS that does not name it
 SETTINGS = {"default emitters": "--xla_cpu_use_fusion_emitters=true", "loop emitters": FLAG}
 ROOT = pathlib.Path(__file__).resolve().parents[2]

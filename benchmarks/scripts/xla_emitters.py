@@ -7,6 +7,7 @@ compile time of the plane-parallel solver, and the wall time of test files.
     python benchmarks/scripts/xla_emitters.py cli CASES.json [--every 7] [--rounds 2]
         [-- CLI ARGS ...]
     python benchmarks/scripts/xla_emitters.py render [SPEC.toml] [--rounds 2]
+    python benchmarks/scripts/xla_emitters.py jobs [--only NAME,...] [--rounds 2]
 
 ``compile``: one subprocess per setting and round, the settings alternating (ABAB), each pinned
 to core 0; in each, the XLA compilation of the one-column solve (``_api._solve_impl``, Lambertian
@@ -20,8 +21,14 @@ CASES.json) under both settings, alternating, on core 0; wall time of each run, 
 relative difference of the outputs between the two settings (over every number in ``outputs``
 larger than 1e-12). ``render``: ``pmastro render [SPEC.toml] -o OUT.npy`` (the README's main job
 without a spec) the same way: wall time, the time the command reports for the render, and the
-largest relative difference of the pixels (above 1e-12 of the image's maximum). The flag must be
-in the environment before JAX starts, hence the subprocesses.
+largest relative difference of the pixels (above 1e-12 of the image's maximum). ``jobs``: the
+CLI's other jobs (``JOBS``: renders of two shipped specs, two fits, a short posterior run, a
+dehaze of a shared scene) the same way, each command's wall time (compilation included, as a
+user waits for it) and the largest relative difference between the two settings' outputs, over
+every array in the .npy / .tif / .fits files and every number in the JSON files they write (a
+directory: all of them; keys naming seconds are timings and are skipped), elements above 1e-12 of
+their array's largest magnitude. The flag must be in the environment before JAX starts, hence the
+subprocesses.
 """
 
 from __future__ import annotations
@@ -191,6 +198,110 @@ def render_times(spec, rounds):
           f"{med['loop emitters']}; largest relative pixel difference {diff:.1e}")
 
 
+SHARED = ROOT.parent / "shared"
+# name -> pmastro arguments; {out} is the output path of the run, {tmp} the run's scratch folder
+JOBS = {
+    "render-shell": ["render", "models/nebulae/shell_mitsuba.toml", "-o", "{out}.npy"],
+    "render-sunset": ["render", "models/atmospheres/sunset.toml", "-o", "{out}.npy"],
+    "fit-shell": ["fit", "inference/synthetic_shell.toml", "-o", "{out}"],
+    "fit-voxel": ["fit", "inference/synthetic_voxel.toml", "-o", "{out}"],
+    # the shell's posterior, 400 steps instead of 5000 (--force: summarised although < 50 tau)
+    "sample-shell": ["sample", "{tmp}/shell400.toml", "-o", "{out}", "--force", "--no-progress"],
+    "dehaze-l8": ["dehaze", str(SHARED / "data/satellite/l8_mol_belgium_20200613_a/toa.tif"),
+                  "-o", "{out}.tif", "--quiet"],
+}
+
+
+def _arrays(path):
+    """name -> array of every number in the outputs at ``path`` (a file, or a folder of them)."""
+    import json
+
+    import numpy as np
+
+    files = sorted(path.rglob("*")) if path.is_dir() else [path]
+    out = {}
+    for f in files:
+        key = str(f.relative_to(path)) if path.is_dir() else ""
+        if f.suffix == ".npy":
+            out[key] = np.load(f)
+        elif f.suffix == ".tif":
+            import tifffile
+
+            out[key] = tifffile.imread(f)
+        elif f.suffix == ".fits":
+            from astropy.io import fits
+
+            with fits.open(f) as h:
+                for i, hdu in enumerate(h):
+                    if hdu.data is not None and hdu.is_image:
+                        out[f"{key}[{i}]"] = np.asarray(hdu.data)
+        elif f.suffix == ".json":
+            def strip(x):
+                if isinstance(x, dict):
+                    return {k: strip(v) for k, v in x.items() if "second" not in k}
+                return [strip(v) for v in x] if isinstance(x, list) else x
+
+            out[key] = np.asarray(list(_numbers(strip(json.loads(f.read_text())))), float)
+    return out
+
+
+def _largest_difference(a, b):
+    """Largest relative difference between two outputs of ``_arrays`` (over their common
+    arrays, elements above 1e-12 of the array's largest magnitude); NaN if any array is
+    missing or changed shape."""
+    import numpy as np
+
+    if a.keys() != b.keys():
+        return float("nan")
+    worst = 0.0
+    for k in a:
+        x, y = np.asarray(a[k], float), np.asarray(b[k], float)
+        if x.shape != y.shape:
+            return float("nan")
+        big = np.abs(y) > 1e-12 * max(float(np.max(np.abs(y), initial=0.0)), 1e-300)
+        if big.any():
+            worst = max(worst, float(np.max(np.abs(x - y)[big] / np.abs(y)[big])))
+    return worst
+
+
+def job_times(names, rounds):
+    rows = []
+    for name in names:
+        times = {k: [] for k in SETTINGS}
+        outs = {}
+        with tempfile.TemporaryDirectory() as d:
+            spec = pathlib.Path(d) / "shell400.toml"
+            spec.write_text((ROOT / "inference/synthetic_shell.toml").read_text()
+                            .replace("steps = 5000", "steps = 400"))
+            for r in range(rounds):
+                for i, (setting, flags) in enumerate(SETTINGS.items()):
+                    out = pathlib.Path(d) / f"out{i}_{r}"
+                    args = [x.format(out=out, tmp=d) for x in JOBS[name]]
+                    t0 = time.perf_counter()
+                    subprocess.run(["taskset", "-c", "0", sys.executable, "-m", "pmastro",
+                                    *args], cwd=ROOT, env=_env(flags), check=True,
+                                   capture_output=True)
+                    times[setting].append(time.perf_counter() - t0)
+                    made = [p for p in pathlib.Path(d).iterdir() if p.name.startswith(out.name)]
+                    outs[setting] = {}
+                    for p in made:
+                        outs[setting].update({f"{p.name[len(out.name):]}:{k}": v
+                                              for k, v in _arrays(p).items()})
+                    print(f"{name} round {r + 1} {setting}: {times[setting][-1]:.1f} s",
+                          flush=True)
+        diff = _largest_difference(*(outs[k] for k in SETTINGS))
+        med = [statistics.median(times[k]) for k in SETTINGS]
+        rows.append((name, med[0], med[1], diff))
+        print(f"{name}: medians default {med[0]:.1f} s, loop {med[1]:.1f} s (loop / default "
+              f"{med[1] / med[0]:.2f}); largest relative difference of the outputs {diff:.1e}",
+              flush=True)
+    print("| job | default emitters [s] | loop emitters [s] | loop / default | largest relative "
+          "difference of the outputs |\n| --- | --- | --- | --- | --- |")
+    for name, t0, t1, diff in rows:
+        print(f"| {name} | {t0:.1f} | {t1:.1f} | {t1 / t0:.2f} | {diff:.1e} |")
+    return rows
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     sub = ap.add_subparsers(dest="what", required=True)
@@ -207,8 +318,17 @@ def main(argv=None):
     rr = sub.add_parser("render")
     rr.add_argument("spec", nargs="?")
     rr.add_argument("--rounds", type=int, default=2)
+    jb = sub.add_parser("jobs")
+    jb.add_argument("--only", default=",".join(JOBS))
+    jb.add_argument("--rounds", type=int, default=2)
     a = ap.parse_args(argv)
-    if a.what == "render":
+    if a.what == "jobs":
+        names = a.only.split(",")
+        bad = [n for n in names if n not in JOBS]
+        if bad:
+            ap.error(f"--only: unknown job(s) {bad}; allowed: {', '.join(JOBS)}")
+        job_times(names, a.rounds)
+    elif a.what == "render":
         render_times(a.spec, a.rounds)
     elif a.what == "compile":
         compile_times([int(x) for x in a.nstr.split(",")], a.rounds)

@@ -10,7 +10,7 @@ import numpy as np
 from ..lights import PointLight
 from ..media import Grid
 from ..transmittance import AbstractDeterministicEstimator, RayMarching
-from ._base import AbstractIntegrator, ray_offset, surface_distance
+from ._base import AbstractIntegrator, ray_offset, surface_distance, surface_visible
 
 _BIG = 1e30
 
@@ -177,9 +177,7 @@ class SingleScattering(AbstractIntegrator):
         return jnp.exp(-scene.spectrum(self._shadow_tau(scene.medium, x, wi, dist)))
 
     def _visible(self, scene, x, wi, dist):
-        if scene.surface is None:
-            return jnp.asarray(True)
-        return scene.surface.intersect(x + ray_offset(x) * wi, wi) >= dist
+        return surface_visible(scene, x, wi, dist)
 
     def _direct(self, scene, prepared, x, direction):
         """sigma_s-free in-scattered radiance sum_l p(cos) L_l T_l at one point."""

@@ -13,7 +13,7 @@ import numpy as np
 from .._rng import _pcg, seed_from_key, uniform
 from ..geometry import direction_from_cos
 from ..transmittance._tracking import track
-from ._base import AbstractIntegrator, ray_offset, surface_distance
+from ._base import AbstractIntegrator, ray_offset, surface_distance, surface_visible
 
 _BIG = 1e30
 
@@ -98,8 +98,7 @@ class PathTracer(AbstractIntegrator):
                       max_events=self.shadow_max_events, loop="while", seed=seed)
             T = scene.spectrum(s.w)
         if scene.surface is not None:
-            vis = scene.surface.intersect(x + ray_offset(x) * wi, wi) >= dist
-            T = jnp.where(vis, T, 0.0)
+            T = jnp.where(surface_visible(scene, x, wi, dist), T, 0.0)
         return T
 
     def _nee_medium(self, scene, x, d, w, seed):

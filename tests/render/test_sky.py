@@ -78,3 +78,74 @@ def test_horizon_red_blue_ratio_grows_as_the_sun_sets():
         ratios.append(L[1] / L[0])
     assert np.all(np.diff(ratios) > 0), ratios
     assert ratios[-1] > 10 * ratios[0]
+
+
+_GRAZE = r"""
+import json, sys
+import jax
+jax.config.update("jax_enable_x64", sys.argv[1] == "64")
+import jax.numpy as jnp
+import numpy as np
+from pmastro import spec
+from pmastro.geometry import intersect_sphere
+job = spec.load("models/atmospheres/sunset.toml")
+sc, integ, atm = job.scene, job.integrator, job.scene.medium
+dt = jnp.float64 if sys.argv[1] == "64" else jnp.float32
+# 801 points 85 m up, 0-2 km north of the camera, toward the sun 0.3 deg below the horizon:
+# their shadow rays graze the planet, some within float32 rounding (~0.5 m at 6.4e6 m)
+y = np.linspace(0.0, 2000.0, 801)
+pts = jnp.asarray(np.stack([0.0 * y, y, 0.0 * y + 6371085.0], -1), dt)
+d = jnp.asarray([0.0, 0.8, 0.6], dt)
+light = sc.delta_lights[0]
+
+def one(x):
+    wi, _, dist = light.sample(x, None)
+    # the atmosphere ends the shadow ray at its ground: before the ray's top-of-atmosphere exit
+    ends = atm.segment(x, wi, jnp.asarray(1e30, dt))[1]
+    ground = ends < intersect_sphere(x, wi, atm.center, atm.top_radius)[1]
+    return integ._direct(sc, None, x, d), ground, integ._visible(sc, x, wi, dist)
+
+v, ground, vis = jax.jit(jax.vmap(one))(pts)
+print(json.dumps([np.asarray(v, float).tolist(), np.asarray(ground).tolist(),
+                  np.asarray(vis).tolist()]))
+"""
+
+
+def _graze(bits):
+    import json
+    import os
+    import pathlib
+    import subprocess
+    import sys
+
+    env = dict(os.environ, JAX_ENABLE_X64="1" if bits == "64" else "0")
+    r = subprocess.run([sys.executable, "-c", _GRAZE, bits], env=env, capture_output=True,
+                       text=True, timeout=300, cwd=pathlib.Path(__file__).resolve().parents[2])
+    assert r.returncode == 0, r.stderr[-3000:]
+    v, ground, vis = json.loads(r.stdout.strip().splitlines()[-1])
+    return np.asarray(v), np.asarray(ground), np.asarray(vis)
+
+
+def test_float32_shadow_rays_grazing_the_planet_agree_with_float64():
+    """The sunset spec's sun (0.3 deg below the horizon) seen from points 85 m up: their shadow
+    rays graze the planet, which is both the surface and the atmosphere's ground. The surface's
+    visibility test and the atmosphere's ground test must decide alike, so that a shadow ray is
+    either blocked (0) or crosses the whole atmosphere (float64 here: tangent altitudes within a
+    few metres, transmittance <= 1.2e-5). When the visibility test started 128 m along the ray
+    (``ray_offset``), float32 let the light through with an optical depth cut at the ground, up
+    to 0.034 (104 of 801 points off; the sunset render had isolated pixels 1e3x too bright)."""
+    v32, ground32, vis32 = _graze("32")
+    v64, _, vis64 = _graze("64")
+    assert np.all(np.isfinite(v32))
+    # every shadow ray the atmosphere ends at the ground is one the surface blocks
+    assert not np.any(ground32 & vis32)
+    # float32 may put a ray that grazes within its rounding on the other side of the planet's
+    # edge, where the light is at most its grazing value, never more (measured: 6 of 801)
+    assert np.mean(vis32 != vis64) <= 0.05
+    assert v32.max() <= 1.001 * v64.max()
+    # where both let the light through they agree to the rounding of positions 6.4e6 m from the
+    # centre: ~0.5 m of altitude in float32 is 6e-5 of the 8 km scale height, times optical
+    # depths up to ~30 along these rays, ~2e-3 of T (measured: at most 1.4e-3)
+    both = vis32 & vis64
+    err = np.abs(v32 - v64)[both].max(axis=1) / v64[both].max(axis=1)
+    assert err.max() <= 5e-3, err.max()

@@ -57,9 +57,19 @@ def surface_visible(scene, x, wi, dist):
     return scene.surface.intersect(x, wi) >= dist
 
 
-def ray_offset(x):
-    """Distance to push a secondary ray off a surface: well above float rounding at ``|x|``
-    (2e-5 relative: 128 m on an Earth-sized planet in float32, where one ulp is 0.5 m)."""
+RAY_OFFSET_ULPS = 8
+
+
+def ray_offset(x, ref=None):
+    """Distance to push a ray off a surface at ``x``: ``RAY_OFFSET_ULPS`` units of rounding of
+    the largest coordinate of ``x`` and ``ref`` (the origin of the ray that found ``x``, whose
+    rounding ``x = ref + t d`` inherits), in ``x``'s precision, and at least that many of 1.
+    On an Earth-sized planet seen from 1.5e7 m, 14 m in float32 (one ulp is 0.5-1 m there),
+    3e-8 m in float64. (It was 2e-5 relative in either precision, 128 m on the planet: the path
+    tracer's surface shadow rays then missed the air below 128 m.)"""
     import jax.numpy as jnp
 
-    return 1e-6 + 2e-5 * jnp.max(jnp.abs(x))
+    scale = jnp.max(jnp.abs(x))
+    if ref is not None:
+        scale = jnp.maximum(scale, jnp.max(jnp.abs(ref)))
+    return RAY_OFFSET_ULPS * jnp.finfo(x.dtype).eps * (1.0 + scale)

@@ -10,7 +10,7 @@ import numpy as np
 from ..lights import PointLight
 from ..media import Grid
 from ..transmittance import AbstractDeterministicEstimator, RayMarching
-from ._base import AbstractIntegrator, ray_offset, surface_distance, surface_visible
+from ._base import AbstractIntegrator, surface_distance, surface_visible
 
 _BIG = 1e30
 
@@ -260,7 +260,14 @@ class SingleScattering(AbstractIntegrator):
         return L + _background(scene, direction, T_end, hit, dtype)
 
     def _surface(self, scene, x):
-        """Directly lit Lambertian surface radiance at ``x``."""
+        """Directly lit Lambertian surface radiance at ``x``. Its shadow rays start at ``x``
+        itself: no surface is tested for them (the cosine ends the light at the horizon), and the
+        media stay whole along a ray leaving the ground (``ExponentialAtmosphere.segment``).
+        Pushed off the surface, the shadow ray misses the air below its start: 128 m made the
+        planet seen from orbit (models/atmospheres/orbit.toml) 0.83 % too bright in rel L2 in
+        float64 (3.9 % at 420 nm under a sun 60 deg from the zenith), and ~40 ulps 0.17 % in
+        float32; from the point itself float32 is within 3.8e-5 of float64
+        (tests/render/test_sky.py)."""
         surf = scene.surface
         nrm = surf.normal(x)
         alb = scene.spectrum(surf.albedo_at(x))
@@ -270,7 +277,6 @@ class SingleScattering(AbstractIntegrator):
             cos = jnp.maximum(jnp.dot(nrm, wi), 0.0)
             T = jnp.ones((scene.n_wavelengths,), x.dtype)
             if scene.medium is not None:
-                xo = x + ray_offset(x) * nrm
-                T = jnp.exp(-scene.spectrum(self._shadow_tau(scene.medium, xo, wi, dist)))
+                T = jnp.exp(-scene.spectrum(self._shadow_tau(scene.medium, x, wi, dist)))
             total = total + scene.spectrum(Li) * cos * T
         return alb / jnp.pi * total

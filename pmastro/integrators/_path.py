@@ -111,7 +111,7 @@ class PathTracer(AbstractIntegrator):
             L = L + w * p * scene.spectrum(Li) * T
         return L
 
-    def _nee_surface(self, scene, x, w, seed):
+    def _nee_surface(self, scene, x, w, seed, ref=None):
         surf = scene.surface
         nrm = surf.normal(x)
         alb = scene.spectrum(surf.albedo_at(x))
@@ -119,7 +119,7 @@ class PathTracer(AbstractIntegrator):
         for k, light in enumerate(scene.delta_lights):
             wi, Li, dist = light.sample(x, None)
             cos = jnp.maximum(jnp.dot(nrm, wi), 0.0)
-            T = self._shadow(scene, x + ray_offset(x) * nrm, wi, dist,
+            T = self._shadow(scene, x + ray_offset(x, ref) * nrm, wi, dist,
                              _pcg(seed ^ jnp.uint32(0x85EBCA6B * (k + 1))))
             L = L + w * alb / jnp.pi * cos * scene.spectrum(Li) * T
         return L
@@ -162,7 +162,7 @@ class PathTracer(AbstractIntegrator):
                 t_s = surface_distance(scene, s.x, s.d)
                 xh = s.x + t_s * s.d
                 hit = s.hits_surface & jnp.isfinite(t_s)
-                Ls = self._nee_surface(scene, xh, s.w, _pcg(seed ^ (s.i * jnp.uint32(3))))
+                Ls = self._nee_surface(scene, xh, s.w, _pcg(seed ^ (s.i * jnp.uint32(3))), s.x)
                 L = L + jnp.where(hit & (s.depth + 1 >= self.min_order), Ls, 0.0)
                 # cosine-weighted bounce: weight *= albedo
                 nrm = scene.surface.normal(xh)
@@ -171,7 +171,7 @@ class PathTracer(AbstractIntegrator):
                 alb = scene.spectrum(scene.surface.albedo_at(xh))
                 can = hit & (s.depth + 1 < self.max_bounces)
                 alive = can
-                x = jnp.where(can, xh + ray_offset(xh) * nrm, x)
+                x = jnp.where(can, xh + ray_offset(xh, s.x) * nrm, x)
                 d = jnp.where(can, new_d, d)
                 w = jnp.where(can, w * alb, w)
                 depth = jnp.where(hit, depth + 1, depth)

@@ -68,7 +68,10 @@ class ExponentialAtmosphere(AbstractDensityMedium):
     def segment(self, origin, direction, t_max):
         t0, t1 = intersect_sphere(origin, direction, self.center, self.top_radius)
         g0, g1 = intersect_sphere(origin, direction, self.center, self.planet_radius)
-        hits_ground = g1 > g0
+        # a ray that does not approach the centre never reaches the ground: this keeps a ray
+        # leaving a point on the ground (within rounding: 0.5 m in float32 on Earth) whole
+        descends = jnp.dot(origin - self.center, direction) < 0
+        hits_ground = (g1 > g0) & descends
         t1 = jnp.where(hits_ground & (g0 >= t0), jnp.minimum(t1, g0), t1)
         t1 = jnp.minimum(t1, t_max)
         return jnp.minimum(t0, t1), t1

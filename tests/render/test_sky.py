@@ -149,3 +149,31 @@ def test_float32_shadow_rays_grazing_the_planet_agree_with_float64():
     both = vis32 & vis64
     err = np.abs(v32 - v64)[both].max(axis=1) / v64[both].max(axis=1)
     assert err.max() <= 5e-3, err.max()
+
+
+@pytest.mark.skipif(not X64, reason="a float64 reference integral")
+def test_surface_direct_light_counts_the_air_from_the_ground_up():
+    """The sunlit ground of the orbit spec (sun 60 deg from the zenith at the pole): albedo /
+    pi x F cos x exp(-tau), with tau the sun ray's optical depth from the ground itself, by a
+    trapezoid over 200 000 points of the medium's own sigma_t. The shadow ray used to start
+    128 m up (``ray_offset``): 3.9 % too bright here at 420 nm (0.01661 against 0.01599), and
+    the orbit image 0.83 % in rel L2."""
+    from pmastro import spec
+    from pmastro.geometry import intersect_sphere
+
+    job = spec.load("models/atmospheres/orbit.toml")
+    sc, integ, atm = job.scene, job.integrator, job.scene.medium
+    x = jnp.asarray([0.0, 0.0, float(atm.planet_radius)])
+    light = sc.delta_lights[0]
+    wi, li, _ = light.sample(x, None)
+    t_top = float(intersect_sphere(x, wi, atm.center, atm.top_radius)[1])
+    t = np.linspace(0.0, t_top, 200_001)
+    sig = np.asarray(jax.jit(jax.vmap(lambda s: sc.spectrum(atm.sigma_t(x + s * wi))))(
+        jnp.asarray(t)))
+    tau = np.sum(0.5 * (sig[1:] + sig[:-1]) * np.diff(t)[:, None], axis=0)
+    alb = np.asarray(sc.spectrum(sc.surface.albedo_at(x)))
+    cos = float(jnp.dot(sc.surface.normal(x), wi))
+    assert abs(cos - 0.5) < 1e-9
+    want = alb / np.pi * np.asarray(sc.spectrum(li)) * cos * np.exp(-tau)
+    got = np.asarray(integ._surface(sc, x))
+    np.testing.assert_allclose(got, want, rtol=1e-5)

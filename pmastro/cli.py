@@ -5,10 +5,14 @@ from __future__ import annotations
 import os
 import sys
 
-# ``pmastro planeparallel`` is compile-bound (up to three stream counts per case, each a new
-# program): XLA:CPU's loop emitters compile the solver in ~0.55x the time, with outputs equal to
-# 1.2e-13 (benchmarks/RESULTS_xla.md). An XLA_FLAGS that names the flag itself wins.
+# The jobs (render, planeparallel, dehaze, fit, sample) run with XLA:CPU's loop emitters: they
+# compile the plane-parallel solver in ~0.55x the time, and every job measured ran faster with
+# them, compilation included (0.73-0.91x the wall time; benchmarks/RESULTS_xla.md,
+# ``benchmarks/scripts/xla_emitters.py jobs``), with outputs equal to rounding. ``bench`` keeps
+# XLA's defaults, so its tables stay comparable with the recorded ones. An XLA_FLAGS that names
+# the flag itself wins.
 LOOP_EMITTERS = "--xla_cpu_use_fusion_emitters=false"
+JOBS_WITH_LOOP_EMITTERS = ("render", "planeparallel", "dehaze", "fit", "sample")
 
 
 def use_loop_emitters() -> bool:
@@ -48,12 +52,13 @@ def main(argv=None) -> int:
         print(USAGE)
         return 0 if argv else 2
     cmd, rest = argv[0], argv[1:]
+    if cmd in JOBS_WITH_LOOP_EMITTERS:
+        use_loop_emitters()
     if cmd == "render":
         from .render_cli import main as m
     elif cmd == "demo":
         from .demo import main as m
     elif cmd == "planeparallel":
-        use_loop_emitters()
         from .planeparallel._cli import main as m
     elif cmd == "dehaze":
         from .dehaze.cli import main as m

@@ -1,4 +1,4 @@
-"""`pmastro planeparallel` runs with XLA:CPU's loop emitters (pmastro/cli.py): the flag is added
+"""`pmastro`'s jobs run with XLA:CPU's loop emitters (pmastro/cli.py): the flag is added
 to XLA_FLAGS before JAX's CPU client exists, never over a setting of the user's, and not
 claimed once the client exists."""
 
@@ -51,3 +51,26 @@ def test_not_claimed_after_jax_started():
     ok, flags, _ = _child("late", None)
     assert not ok
     assert "fusion_emitters" not in flags
+
+
+def test_the_cli_sets_it_for_its_jobs_only(monkeypatch):
+    """`pmastro render | planeparallel | dehaze | fit | sample` ask for the loop emitters before
+    they import their modules (JAX reads XLA_FLAGS once); `bench` and `demo` keep XLA's
+    defaults (the benchmarks' recorded tables were measured with them)."""
+    import importlib
+
+    import pmastro.cli as cli
+
+    targets = {"render": ("pmastro.render_cli", "main"),
+               "planeparallel": ("pmastro.planeparallel._cli", "main"),
+               "dehaze": ("pmastro.dehaze.cli", "main"), "fit": ("pmastro.nebula.cli", "fit_main"),
+               "sample": ("pmastro.nebula.cli", "sample_main"), "demo": ("pmastro.demo", "main"),
+               "bench": ("pmastro.bench.report", "main")}
+    assert set(cli.JOBS_WITH_LOOP_EMITTERS) == set(targets) - {"demo", "bench"}
+    for cmd, (mod, name) in targets.items():
+        calls = []
+        monkeypatch.setattr(cli, "use_loop_emitters", lambda calls=calls: calls.append(1))
+        monkeypatch.setattr(importlib.import_module(mod), name, lambda argv: 0)
+        args = [cmd, "report"] if cmd == "bench" else [cmd]
+        assert cli.main(args) == 0
+        assert calls == ([1] if cmd in cli.JOBS_WITH_LOOP_EMITTERS else []), cmd

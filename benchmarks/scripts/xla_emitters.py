@@ -26,9 +26,10 @@ CLI's other jobs (``JOBS``: renders of two shipped specs, two fits, a short post
 dehaze of a shared scene) the same way, each command's wall time (compilation included, as a
 user waits for it) and the largest relative difference between the two settings' outputs, over
 every array in the .npy / .tif / .fits files and every number in the JSON files they write (a
-directory: all of them; keys naming seconds are timings and are skipped), elements above 1e-12 of
-their array's largest magnitude. The flag must be in the environment before JAX starts, hence the
-subprocesses.
+directory: all of them; keys naming seconds are timings and are skipped): relative, over the
+elements above 1e-12 of their array's largest magnitude, and on the array's scale (the
+difference over that largest magnitude). The flag must be in the environment before JAX
+starts, hence the subprocesses.
 """
 
 from __future__ import annotations
@@ -246,22 +247,24 @@ def _arrays(path):
 
 
 def _largest_difference(a, b):
-    """Largest relative difference between two outputs of ``_arrays`` (over their common
-    arrays, elements above 1e-12 of the array's largest magnitude); NaN if any array is
-    missing or changed shape."""
+    """Largest differences between two outputs of ``_arrays``: (relative, over the elements
+    above 1e-12 of their array's largest magnitude; and on the array's scale, |a - b| over
+    that largest magnitude). NaN if an array is missing or changed shape."""
     import numpy as np
 
     if a.keys() != b.keys():
-        return float("nan")
-    worst = 0.0
+        return float("nan"), float("nan")
+    rel = scaled = 0.0
     for k in a:
         x, y = np.asarray(a[k], float), np.asarray(b[k], float)
         if x.shape != y.shape:
-            return float("nan")
-        big = np.abs(y) > 1e-12 * max(float(np.max(np.abs(y), initial=0.0)), 1e-300)
+            return float("nan"), float("nan")
+        top = max(float(np.max(np.abs(y), initial=0.0)), 1e-300)
+        big = np.abs(y) > 1e-12 * top
         if big.any():
-            worst = max(worst, float(np.max(np.abs(x - y)[big] / np.abs(y)[big])))
-    return worst
+            rel = max(rel, float(np.max(np.abs(x - y)[big] / np.abs(y)[big])))
+            scaled = max(scaled, float(np.max(np.abs(x - y))) / top)
+    return rel, scaled
 
 
 def job_times(names, rounds):
@@ -289,16 +292,16 @@ def job_times(names, rounds):
                                               for k, v in _arrays(p).items()})
                     print(f"{name} round {r + 1} {setting}: {times[setting][-1]:.1f} s",
                           flush=True)
-        diff = _largest_difference(*(outs[k] for k in SETTINGS))
+        rel, scaled = _largest_difference(*(outs[k] for k in SETTINGS))
         med = [statistics.median(times[k]) for k in SETTINGS]
-        rows.append((name, med[0], med[1], diff))
+        rows.append((name, med[0], med[1], rel, scaled))
         print(f"{name}: medians default {med[0]:.1f} s, loop {med[1]:.1f} s (loop / default "
-              f"{med[1] / med[0]:.2f}); largest relative difference of the outputs {diff:.1e}",
-              flush=True)
-    print("| job | default emitters [s] | loop emitters [s] | loop / default | largest relative "
-          "difference of the outputs |\n| --- | --- | --- | --- | --- |")
-    for name, t0, t1, diff in rows:
-        print(f"| {name} | {t0:.1f} | {t1:.1f} | {t1 / t0:.2f} | {diff:.1e} |")
+              f"{med[1] / med[0]:.2f}); largest difference of the outputs: {rel:.1e} relative, "
+              f"{scaled:.1e} of the array's largest magnitude", flush=True)
+    print("| job | default emitters [s] | loop emitters [s] | loop / default | largest difference "
+          "of the outputs: relative / of the array's largest |\n| --- | --- | --- | --- | --- |")
+    for name, t0, t1, rel, scaled in rows:
+        print(f"| {name} | {t0:.1f} | {t1:.1f} | {t1 / t0:.2f} | {rel:.1e} / {scaled:.1e} |")
     return rows
 
 

@@ -286,6 +286,15 @@ def job_times(names, rounds):
                                    capture_output=True)
                     times[setting].append(time.perf_counter() - t0)
                     made = [p for p in pathlib.Path(d).iterdir() if p.name.startswith(out.name)]
+                    summ = out / "summary.json"
+                    if summ.exists():  # a fit: where it ended
+                        import json
+
+                        js = json.loads(summ.read_text())
+                        print(f"  {setting}: " + ", ".join(
+                            f"{k} {js[k]}" for k in ("successful", "num_steps", "chi2",
+                                                     "relative_l2_density_error") if k in js),
+                              flush=True)
                     outs[setting] = {}
                     for p in made:
                         outs[setting].update({f"{p.name[len(out.name):]}:{k}": v

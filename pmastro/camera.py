@@ -140,6 +140,11 @@ class Orthographic(AbstractCamera):
         return o, self.forward, jnp.array(True)
 
 
+# Gauss-Legendre nodes of Fisheye.coverage: 12 keep the covered area of a 5 x 5 image within
+# 1e-15 of the closed form in float64 (8 nodes: 1.6e-14, 4: 5.9e-8)
+_GL_COVER = np.polynomial.legendre.leggauss(12)
+
+
 class Fisheye(AbstractCamera):
     """Equidistant fisheye (all-sky): the angle from ``zenith`` grows linearly with the distance
     from the image centre, reaching ``fov_deg/2`` on the inscribed circle. Looking up from the
@@ -186,32 +191,43 @@ class Fisheye(AbstractCamera):
 
     def coverage(self, row, col):
         """Exact fraction of pixel (row, col) inside the image circle: pixels on the rim are
-        partly outside, where the radiance is 0 by definition. Area of the pixel's square
-        [x0, x1] x [y0, y1] (film units, side 2 / width) inside x^2 + y^2 <= 1, integrated
-        in x piecewise between the points where sqrt(1 - x^2) crosses y0 or y1, with the
-        antiderivative (x sqrt(1 - x^2) + asin x) / 2."""
+        partly outside, where the radiance is 0 by definition.
+
+        In pixel units, where the pixel's corners and the circle's radius R = width / 2 are
+        integers or half-integers (exact in float32 and float64). The square is turned (a swap
+        of the axes and a mirror, symmetries of the circle) so that the rim crosses it at most
+        45 deg from the along-axis P; its area inside the circle is then
+        ``int_{P0}^{P0+1} clip(s(P) - Q0, 0, 1) dP`` with ``s(P) = sqrt(R^2 - P^2)``, in pieces
+        between the points where s crosses Q0 and Q0 + 1: 1 or 0 on some, and on the others
+        ``s - Q0 = (R^2 - Q0^2 - P^2) / (s + Q0)`` by 12-point Gauss-Legendre (a smooth
+        integrand; R^2 - Q0^2 is exact). The antiderivative of s used before took the
+        difference of two values ~R^2 pi / 4 to get a sliver's area: in float32 a rim pixel
+        covered 0.73 % came out 2.6 % too large (tests/render/test_fisheye.py)."""
         dt = self.half_fov.dtype
-        h = 2.0 / self.width
-        x0 = jnp.asarray(col, dt) * h - 1.0
-        y1 = (1.0 - 2.0 * jnp.asarray(row, dt) / self.height) * self.height / self.width
-        x1, y0 = x0 + h, y1 - h
-        xb = jnp.stack([x0, x1, jnp.full_like(x0, -1.0), jnp.full_like(x0, 1.0)]
-                       + [sg * jnp.sqrt(jnp.maximum(1.0 - y * y, 0.0))
-                          for y in (y0, y1) for sg in (-1.0, 1.0)])
-        xb = jnp.sort(jnp.clip(xb, x0, x1))
-        a, b = xb[:-1], xb[1:]
-        m = 0.5 * (a + b)
-        sm = jnp.sqrt(jnp.maximum(1.0 - m * m, 0.0))
+        R = 0.5 * self.width
+        x0 = jnp.asarray(col, dt) - R  # the square [x0, x0 + 1] x [y0, y0 + 1], y up
+        y0 = 0.5 * self.height - jnp.asarray(row, dt) - 1.0
+        swap = jnp.abs(x0 + 0.5) > jnp.abs(y0 + 0.5)
+        p0 = jnp.where(swap, y0, x0)
+        q0 = jnp.where(swap, x0, y0)
+        q0 = jnp.where(q0 + 0.5 < 0.0, -q0 - 1.0, q0)  # mirror: the centre's Q >= 0
+        q1 = q0 + 1.0
+        rq0 = R * R - q0 * q0  # exact
+        c0 = jnp.sqrt(jnp.maximum(rq0, 0.0))  # s(P) = Q0 at P = +-c0
+        c1 = jnp.sqrt(jnp.maximum(R * R - q1 * q1, 0.0))  # s(P) = Q0 + 1 at P = +-c1
+        pts = jnp.sort(jnp.clip(jnp.stack([p0, p0 + 1.0, -c0, c0, -c1, c1]), p0, p0 + 1.0))
+        a, b = pts[:-1], pts[1:]
+        m, half = 0.5 * (a + b), 0.5 * (b - a)
 
-        def S(x):  # integral of sqrt(1 - x^2)
-            x = jnp.clip(x, -1.0, 1.0)
-            return 0.5 * (x * jnp.sqrt(jnp.maximum(1.0 - x * x, 0.0)) + jnp.arcsin(x))
+        def s_of(p):
+            return jnp.sqrt(jnp.maximum(R * R - p * p, 0.0))
 
-        ints = S(b) - S(a)
-        top = jnp.where(y1 < sm, y1 * (b - a), ints)  # integral of min(y1, s)
-        bot = jnp.where(y0 > -sm, y0 * (b - a), -ints)  # integral of max(y0, -s)
-        area = jnp.sum(jnp.where(jnp.minimum(y1, sm) > jnp.maximum(y0, -sm), top - bot, 0.0))
-        return jnp.clip(area / (h * h), 0.0, 1.0)
+        sm = s_of(m)
+        xi, wi = _GL_COVER
+        p = m[:, None] + half[:, None] * jnp.asarray(xi, dt)[None, :]
+        part = jnp.sum(jnp.asarray(wi, dt)[None, :] * (rq0 - p * p) / (s_of(p) + q0), axis=1)
+        area = jnp.sum(jnp.where(sm >= q1, b - a, jnp.where(sm <= q0, 0.0, half * part)))
+        return jnp.clip(area, 0.0, 1.0)
 
     def clip_offsets(self, row, col, ab):
         """Sub-pixel offsets moved onto the part of the pixel inside the image circle.

@@ -151,3 +151,28 @@ def test_rim_rule_is_second_order():
     moved, w = cam.clip_offsets(5, 6, ab)
     np.testing.assert_array_equal(np.asarray(moved), np.asarray(ab))
     np.testing.assert_array_equal(np.asarray(w), 1.0)
+
+
+def test_float32_coverage_of_thin_rim_slivers():
+    """The 96 x 96 all-sky camera of models/atmospheres/noon.toml, its coverage computed in
+    float32 (the render's default precision) against float64. Rim pixels the circle barely
+    enters are slivers: pixel (28, 3) is 0.73 % covered. The antiderivative formula used before
+    took the difference of two values ~R^2 pi / 4 (R = 48 pixels): in float32 it gave 0.0074902
+    there, 2.6 % too much, and was up to 2.5e-4 of a pixel off on the rim. In pixel units
+    (exact corners): measured 6.2e-7 of a pixel at most, 5.6e-6 of the pixel's coverage."""
+    import equinox as eqx
+    import jax
+
+    cam64 = Fisheye([0, 0, 0.0], width=96, height=96)
+    cam32 = eqx.tree_at(lambda c: c.half_fov, cam64, jnp.asarray(cam64.half_fov, jnp.float32))
+
+    def table(cam):
+        f = jax.jit(jax.vmap(jax.vmap(cam.coverage, (None, 0)), (0, None)))
+        return np.asarray(f(jnp.arange(96), jnp.arange(96)), np.float64)
+
+    c32, c64 = table(cam32), table(cam64)
+    assert np.asarray(cam32.coverage(28, 3)).dtype == np.float32
+    np.testing.assert_allclose(c64[28, 3], 0.0072986, rtol=1e-4)
+    assert np.max(np.abs(c32 - c64)) < 1e-6
+    rim = c64 > 1e-4
+    assert np.max(np.abs(c32 - c64)[rim] / c64[rim]) < 1e-4

@@ -46,10 +46,11 @@ def surface_visible(scene, x, wi, dist):
     (``ray_offset``). The surfaces' ``intersect`` ignores hits behind the origin, and spheres
     hits from inside. Starting where the medium's own ``segment`` starts keeps the two
     decisions the same for a grazing ray. Example: a planet that is both the surface and the
-    atmosphere's ground. Pushed 128 m toward a sun 0.3 deg below the horizon in float32, the
-    shadow ray of a point 85 m up missed the planet while the atmosphere's ground test from the
-    point hit it; the shadow's optical depth then stopped at the ground, and the transmittance
-    came out 0.009 instead of ~5e-13 (tangent altitude 0.23 m, float64)."""
+    atmosphere's ground. Pushed 128 m toward a sun 0.3 deg below the horizon in float32, shadow
+    rays from 85 m up that graze the planet within float32 rounding missed it while the
+    atmosphere's ground test from the point hit it; the shadow's optical depth then stopped at
+    the ground, and up to 0.034 of the light came through where float64 gives at most 1.2e-5
+    (tests/render/test_sky.py)."""
     import jax.numpy as jnp
 
     if scene.surface is None:

@@ -264,10 +264,8 @@ class SingleScattering(AbstractIntegrator):
         itself: no surface is tested for them (the cosine ends the light at the horizon), and the
         media stay whole along a ray leaving the ground (``ExponentialAtmosphere.segment``).
         Pushed off the surface, the shadow ray misses the air below its start: 128 m made the
-        planet seen from orbit (models/atmospheres/orbit.toml) 0.83 % too bright in rel L2 in
-        float64 (3.9 % at 420 nm under a sun 60 deg from the zenith), and ~40 ulps 0.17 % in
-        float32; from the point itself float32 is within 3.8e-5 of float64
-        (tests/render/test_sky.py)."""
+        sunlit ground of models/atmospheres/orbit.toml 3.9 % too bright at 420 nm under a sun
+        60 deg from the zenith, in float64 (tests/render/test_sky.py)."""
         surf = scene.surface
         nrm = surf.normal(x)
         alb = scene.spectrum(surf.albedo_at(x))

@@ -156,8 +156,7 @@ def test_surface_direct_light_counts_the_air_from_the_ground_up():
     """The sunlit ground of the orbit spec (sun 60 deg from the zenith at the pole): albedo /
     pi x F cos x exp(-tau), with tau the sun ray's optical depth from the ground itself, by a
     trapezoid over 200 000 points of the medium's own sigma_t. The shadow ray used to start
-    128 m up (``ray_offset``): 3.9 % too bright here at 420 nm (0.01661 against 0.01599), and
-    the orbit image 0.83 % in rel L2."""
+    128 m up (``ray_offset``): 3.9 % too bright here at 420 nm (0.01661 against 0.01599)."""
     from pmastro import spec
     from pmastro.geometry import intersect_sphere
 

@@ -7,7 +7,7 @@ import sys
 
 # The jobs (render, planeparallel, dehaze, fit, sample) run with XLA:CPU's loop emitters: they
 # compile the plane-parallel solver in ~0.55x the time, and every job measured ran faster with
-# them, compilation included (0.73-0.91x the wall time; benchmarks/RESULTS_xla.md,
+# them, compilation included (0.73-0.92x the wall time; benchmarks/RESULTS_xla.md,
 # ``benchmarks/scripts/xla_emitters.py jobs``), with outputs equal to rounding. ``bench`` keeps
 # XLA's defaults, so its tables stay comparable with the recorded ones. An XLA_FLAGS that names
 # the flag itself wins.

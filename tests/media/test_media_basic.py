@@ -137,6 +137,33 @@ def test_exponential_atmosphere_vertical_optical_depth():
                                else 1e-4)
 
 
+def test_exponential_atmosphere_ray_leaving_the_ground_in_float32_stays_whole():
+    """Rays that start on the ground (rounded to float32, 0.5 m at 6.4e6 m: some points land
+    just inside the planet) and rise toward the sky cross the whole atmosphere: the ground test
+    of ``segment`` ignores a ray that does not approach the centre. The ground's sunlight is
+    computed along such rays (SingleScattering starts them at the ground itself)."""
+    sp = __import__("pmastro").optics.Species(cross_section=2e-5)
+    atm = media.ExponentialAtmosphere(sp, 1.0, 8000.0, top_altitude=1e5)
+    atm32 = jax.tree_util.tree_map(
+        lambda a: a.astype(jnp.float32) if jnp.issubdtype(a.dtype, jnp.floating) else a, atm)
+    rng = np.random.default_rng(3)
+    n = rng.normal(size=(400, 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    x = (6.371e6 * n).astype(np.float32)
+    t = rng.normal(size=(400, 3))
+    t -= np.sum(t * n, axis=1, keepdims=True) * n
+    t /= np.linalg.norm(t, axis=1, keepdims=True)
+    elev = np.radians(rng.uniform(1.0, 80.0, 400))[:, None]
+    d = (np.cos(elev) * t + np.sin(elev) * n).astype(np.float32)
+    inside = np.linalg.norm(x.astype(np.float64), axis=1) < 6.371e6
+    assert inside.any() and (~inside).any()  # float32 rounding puts points on both sides
+    t0, t1 = jax.vmap(lambda o, w: atm32.segment(o, w, jnp.float32(1e30)))(x, d)
+    # the exit through the top, in float64
+    r, mu = 6.371e6, np.sin(elev[:, 0])
+    top = -r * mu + np.sqrt((r * mu) ** 2 + (6.471e6 ** 2 - r ** 2))
+    np.testing.assert_allclose(np.asarray(t1 - t0, np.float64), top, rtol=1e-5)
+
+
 def test_sum_adds_coefficients_and_mixes_phase():
     a = media.Homogeneous(1.0, 0.5, phase.HenyeyGreenstein(0.8))
     b = media.Homogeneous(2.0, 1.0, phase.Isotropic())

@@ -35,6 +35,7 @@ starts, hence the subprocesses.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import pathlib
 import statistics
@@ -77,6 +78,14 @@ def _env(flags):
     env["XLA_FLAGS"] = flags
     env["PMASTRO_TEST_XLA"] = "stock"  # the tests' conftest must not add the flag itself
     return env
+
+
+def _pmastro(args, flags):
+    """``python -m pmastro ARGS`` on core 0 under ``flags``: (wall seconds, the finished run)."""
+    t0 = time.perf_counter()
+    p = subprocess.run(["taskset", "-c", "0", sys.executable, "-m", "pmastro", *args], cwd=ROOT,
+                       env=_env(flags), check=True, capture_output=True, text=True)
+    return time.perf_counter() - t0, p
 
 
 def compile_times(nstrs, rounds):
@@ -140,8 +149,6 @@ def _numbers(x):
 
 
 def cli_times(cases, rounds, extra, every=1):
-    import json
-
     times = {name: [] for name in SETTINGS}
     outs = {}
     with tempfile.TemporaryDirectory() as d:
@@ -153,11 +160,8 @@ def cli_times(cases, rounds, extra, every=1):
         for r in range(rounds):
             for i, (name, flags) in enumerate(SETTINGS.items()):
                 out = pathlib.Path(d) / f"out{i}.json"
-                t0 = time.perf_counter()
-                subprocess.run(["taskset", "-c", "0", sys.executable, "-m", "pmastro",
-                                "planeparallel", cases, "-o", str(out), *extra], cwd=ROOT,
-                               env=_env(flags), check=True, capture_output=True)
-                times[name].append(time.perf_counter() - t0)
+                wall, _ = _pmastro(["planeparallel", cases, "-o", str(out), *extra], flags)
+                times[name].append(wall)
                 outs[name] = [c["outputs"] for c in json.loads(out.read_text())]
                 print(f"round {r + 1} {name}: {times[name][-1]:.1f} s", flush=True)
     a, b = (list(_numbers(outs[k])) for k in SETTINGS)
@@ -180,20 +184,13 @@ def render_times(spec, rounds):
         for r in range(rounds):
             for i, (name, flags) in enumerate(SETTINGS.items()):
                 out = pathlib.Path(d) / f"img{i}.npy"
-                t0 = time.perf_counter()
-                p = subprocess.run(["taskset", "-c", "0", sys.executable, "-m", "pmastro",
-                                    "render", *([spec] if spec else []), "-o", str(out)],
-                                   cwd=ROOT, env=_env(flags), check=True, capture_output=True,
-                                   text=True)
-                wall = time.perf_counter() - t0
+                wall, p = _pmastro(["render", *([spec] if spec else []), "-o", str(out)], flags)
                 m = re.search(r" in ([0-9.]+) s", p.stdout + p.stderr)
                 times[name].append((wall, float(m.group(1)) if m else float("nan")))
                 imgs[name] = np.load(out)
                 print(f"round {r + 1} {name}: {wall:.1f} s wall, render {times[name][-1][1]} s",
                       flush=True)
-    a, b = (imgs[k].astype(float) for k in SETTINGS)
-    big = np.abs(b) > 1e-12 * np.max(np.abs(b))
-    diff = float(np.max(np.abs(a - b)[big] / np.abs(b)[big]))
+    diff = _largest_difference(*({"": imgs[k]} for k in SETTINGS))[0]
     med = {k: [statistics.median(x) for x in zip(*v, strict=True)] for k, v in times.items()}
     print(f"medians (wall, render): default {med['default emitters']}, loop "
           f"{med['loop emitters']}; largest relative pixel difference {diff:.1e}")
@@ -215,8 +212,6 @@ JOBS = {
 
 def _arrays(path):
     """name -> array of every number in the outputs at ``path`` (a file, or a folder of them)."""
-    import json
-
     import numpy as np
 
     files = sorted(path.rglob("*")) if path.is_dir() else [path]
@@ -279,17 +274,11 @@ def job_times(names, rounds):
             for r in range(rounds):
                 for i, (setting, flags) in enumerate(SETTINGS.items()):
                     out = pathlib.Path(d) / f"out{i}_{r}"
-                    args = [x.format(out=out, tmp=d) for x in JOBS[name]]
-                    t0 = time.perf_counter()
-                    subprocess.run(["taskset", "-c", "0", sys.executable, "-m", "pmastro",
-                                    *args], cwd=ROOT, env=_env(flags), check=True,
-                                   capture_output=True)
-                    times[setting].append(time.perf_counter() - t0)
+                    wall, _ = _pmastro([x.format(out=out, tmp=d) for x in JOBS[name]], flags)
+                    times[setting].append(wall)
                     made = [p for p in pathlib.Path(d).iterdir() if p.name.startswith(out.name)]
                     summ = out / "summary.json"
                     if summ.exists():  # a fit: where it ended
-                        import json
-
                         js = json.loads(summ.read_text())
                         print(f"  {setting}: " + ", ".join(
                             f"{k} {js[k]}" for k in ("successful", "num_steps", "chi2",

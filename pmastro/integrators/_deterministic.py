@@ -8,7 +8,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..lights import PointLight
-from ..media import Grid
 from ..transmittance import AbstractDeterministicEstimator, RayMarching
 from ._base import AbstractIntegrator, surface_distance, surface_visible
 
@@ -27,6 +26,60 @@ def _one_minus_exp_over(sig, dt):
     small = x < 1e-6
     safe = jnp.where(small, 1.0, sig)
     return jnp.where(small, dt * (1.0 - 0.5 * x), -jnp.expm1(-x) / safe)
+
+
+def _van_leer(a, b):
+    """The harmonic-mean slope ``2ab / (a + b)`` of two one-sided differences of the same sign,
+    else 0 (van Leer's limiter): at most twice the smaller, so a linear reconstruction with
+    it stays between the neighbours, and, unlike minmod, smooth wherever ``ab > 0``."""
+    pos = a * b > 0
+    return jnp.where(pos, 2.0 * a * b / jnp.where(pos, a + b, 1.0), 0.0)
+
+
+def _exp_step_sum(c, phi):
+    """Sum over the nodes (axis 0) of the midpoint terms ``c_k exp(-phi_k)`` (``c`` >= 0:
+    weight times the source without its transmittances; ``phi`` their optical depth, camera
+    plus shadow; (n, ...)), each taken as the exact integral over its step (``s`` in
+    [-1/2, 1/2] node spacings) of ``(c_k + gamma s) exp(-phi_k - beta s)``: ``phi`` linear at
+    the slope of its neighbours, ``beta = (phi_{k+1} - phi_{k-1}) / 2`` (one-sided at the
+    ends; ``|beta| / 2`` capped at ``phi_k``, so no step reaches a negative optical depth and
+    nothing overflows), and ``c`` linear at the van Leer-limited slope ``gamma`` (0 at an
+    extremum; ``c_k -+ gamma / 2`` stays between the neighbours, so >= 0). With ``u = beta/2``:
+
+        int = exp(-phi_k) [c_k sinh(u) / u - gamma (u cosh u - sinh u) / (2 u^2)].
+
+    The rule integrates (linear) x exp(linear) exactly. The midpoint rule, which it becomes as
+    ``beta, gamma -> 0``, is exact only for linear integrands and loses everything once a step
+    is optically thick: a homogeneous slab under a directional light (phi linear along the
+    ray) at tau = 1e3 over 64 steps gave 5e-6 of the value, and is exact now at any node
+    count. For smooth fields both are second order; the two correction terms are the
+    ``phi'^2`` and ``c' phi'`` parts of the midpoint rule's O(h^2) error."""
+    n = phi.shape[0]
+    if n < 2:
+        return jnp.sum(c * jnp.exp(-phi), axis=0)
+    ends = jnp.zeros((n,) + (1,) * (phi.ndim - 1), bool).at[0].set(True).at[-1].set(True)
+    lo = jnp.concatenate([phi[:1], phi[:-1]], 0)
+    hi = jnp.concatenate([phi[1:], phi[-1:]], 0)
+    beta = jnp.where(ends, 1.0, 0.5) * (hi - lo)
+    u = jnp.minimum(0.5 * jnp.abs(beta), jnp.maximum(phi, 0.0))      # |u|, capped
+    sgn = jnp.where(beta < 0, -1.0, 1.0)
+    c_lo = jnp.concatenate([c[:1], c[:-1]], 0)
+    c_hi = jnp.concatenate([c[1:], c[-1:]], 0)
+    gamma = _van_leer(c_hi - c, c - c_lo)
+    small = u < 1e-3
+    us = jnp.where(small, 1.0, u)
+    # exp(-phi) sinh(u)/u and exp(-phi) (u cosh u - sinh u) / (2 u^2) as exp(-(phi - u)) x
+    # functions of e^{-2u}: phi - u >= 0 keeps both finite
+    e2 = jnp.exp(-2.0 * us)
+    base = jnp.exp(-(phi - us))
+    ephi = base * jnp.sqrt(e2)  # = exp(-phi) (also with the placeholder u = 1): no third exp
+    h = 0.5 * base / us
+    sh = h * (1.0 - e2)
+    cr = 0.5 * h * ((1.0 + e2) - (1.0 - e2) / us)
+    u2 = u * u
+    sh = jnp.where(small, ephi * (1.0 + u2 / 6.0), sh)
+    cr = jnp.where(small, ephi * u * (1.0 / 6.0 + u2 / 60.0), cr)
+    return jnp.sum(c * sh - sgn * gamma * cr, axis=0)
 
 
 def _background(scene, direction, T_end, hit_surface, dtype):
@@ -82,13 +135,19 @@ class SingleScattering(AbstractIntegrator):
     and shadow optical depths are closed form when the medium has them (``shadow`` is then
     unused); otherwise camera optical depth is integrated over the same nodes and shadow rays
     use ``shadow`` (default RayMarching(64)).
-    ``light_cache=R``: shadow transmittance of each light precomputed once per render on an
-    R^3 grid over the medium's bounds and interpolated trilinearly (cost per camera node: one
-    lookup instead of a shadow march). ``light_cache="auto"`` (default) uses 64^3 for media
-    without closed-form optical depth and finite bounds, and none otherwise: on the
-    nebula-shell scene it gives the same error against Mitsuba (rel L2 0.01193 vs 0.01191
-    with full 64-step shadow marches) at 1/24 of the time. ``light_cache=None`` marches every
-    shadow ray.
+    Each node's step is integrated with its transmittances as exponentials of the optical
+    depth's local slope (:func:`_exp_step_sum`): exact in a homogeneous medium under a
+    directional light at any node count and optical depth (the midpoint rule it replaces gave
+    5e-6 of the value at tau = 1e3 over 64 steps), second order otherwise.
+    ``light_cache=R``: shadow optical depth of each light precomputed once per render on the
+    (R + 1)^3 corners of R^3 cells over the medium's bounds and interpolated trilinearly,
+    in transmittance or optical depth by the corners' curvature (:meth:`_cached_tau`; cost
+    per camera node: one 8-corner lookup instead of a shadow march).
+    ``light_cache="auto"`` (default) uses 64^3 for media without closed-form optical depth
+    and finite bounds, and none otherwise: on the nebula-shell scene it gave the same error
+    against Mitsuba (rel L2 0.01193 vs 0.01191 with full 64-step shadow marches) at 1/24 of
+    the time (measured with the former transmittance cache). ``light_cache=None`` marches
+    every shadow ray.
     """
 
     num_steps: int = eqx.field(static=True)
@@ -149,48 +208,125 @@ class SingleScattering(AbstractIntegrator):
         return ("single-scattering", self.light_cache, repr(self.shadow))
 
     def prepare(self, scene):
+        """The light cache: each light's shadow optical depth ``tau`` on the (R + 1)^3 lattice
+        of the corners of R^3 cells over the medium's bounds (lookups inside the bounds never
+        clamp), its transmittance and a per-corner weight ``alpha`` (below), in one table
+        (corners x 3 n_wl)
+        read by one 8-corner gather per lookup (:meth:`_cached_tau`)."""
         r = self._cache_resolution(scene)
         if r is None or not scene.medium.scatters or not scene.delta_lights:
             return None
         medium = scene.medium
         box = medium.bounds
-        c = [(jnp.arange(r, dtype=box.dtype) + 0.5) / r for _ in range(3)]
+        c = [jnp.arange(r + 1, dtype=box.dtype) / r for _ in range(3)]
         z, y, x = jnp.meshgrid(c[2], c[1], c[0], indexing="ij")
         pts = box[0][None, None, None, :] + jnp.stack([x, y, z], -1) * (box[1] - box[0])[
             None, None, None, :]
-        vols = []
+        caches = []
         for light in scene.delta_lights:
-            def T_at(p, light=light):
+            def tau_at(p, light=light):
                 wi, _, dist = light.sample(p, None)
-                return jnp.exp(-self._shadow_tau(medium, p, wi, dist))
+                return scene.spectrum(self._shadow_tau(medium, p, wi, dist))
 
-            T = jax.lax.map(jax.vmap(T_at), pts.reshape(r, -1, 3))  # rows of points
-            T = T.reshape(r, r, r, -1)
-            vols.append(tuple(Grid(T[..., k], box, sigma_t=1.0, majorant_block=r)
-                              for k in range(T.shape[-1])))
-        return tuple(vols)
+            tau = jax.lax.map(jax.vmap(tau_at), pts.reshape(r + 1, -1, 3))  # rows of points
+            tau = tau.reshape(r + 1, r + 1, r + 1, -1)
+            # leading trilinear errors, per axis in lattice units: interpolating tau errs by
+            # tau''/8 (relative, in T), interpolating T by (tau'^2 - tau'')/8
+            e_tau = jnp.zeros_like(tau)
+            e_T = jnp.zeros_like(tau)
+            for ax in range(3):
+                # linear extrapolation past the lattice's faces: no curvature there
+                first = jax.lax.slice_in_dim(tau, 0, 2, axis=ax)
+                last = jax.lax.slice_in_dim(tau, r - 1, r + 1, axis=ax)
+                ext_lo = 2.0 * jax.lax.slice_in_dim(first, 0, 1, axis=ax) - \
+                    jax.lax.slice_in_dim(first, 1, 2, axis=ax)
+                ext_hi = 2.0 * jax.lax.slice_in_dim(last, 1, 2, axis=ax) - \
+                    jax.lax.slice_in_dim(last, 0, 1, axis=ax)
+                t = jnp.concatenate([ext_lo, tau, ext_hi], axis=ax)
+                lo_ = jax.lax.slice_in_dim(t, 0, r + 1, axis=ax)
+                hi_ = jax.lax.slice_in_dim(t, 2, r + 3, axis=ax)
+                d1 = 0.5 * (hi_ - lo_)
+                d2 = hi_ - 2.0 * tau + lo_
+                e_tau = e_tau + jnp.abs(d2)
+                e_T = e_T + jnp.abs(d1 * d1 - d2)
+            # tau only where its error is clearly the smaller (a factor 4 in the leading term):
+            # on nebula-shell's kinks at coarse caches an even share cost up to 1.5x in error
+            alpha = e_T**2 / (e_T**2 + (4.0 * e_tau) ** 2 + jnp.finfo(tau.dtype).tiny)
+            caches.append(jnp.concatenate([tau, jnp.exp(-tau), alpha], -1).reshape(
+                -1, 3 * tau.shape[-1]))
+        return tuple(caches)
 
-    def _light_T(self, scene, prepared, li, light, x, wi, dist):
+    def _cached_tau(self, scene, table, x):
+        """Shadow optical depth from the light cache at ``x``: ``-ln`` of the blend
+        ``(1 - alpha) T_lin + alpha exp(-tau_lin)``, ``T_lin`` the trilinear interpolate of the
+        corners' transmittances, ``tau_lin`` that of their optical depths, ``alpha`` (also
+        interpolated, so the blend is continuous; the corners' T are stored, so a lookup costs
+        one exp and one log) from the two interpolants' leading errors,
+        ``e_T = |tau'^2 - tau''|`` and ``e_tau = |tau''|`` (corner differences, summed over
+        the axes): ``alpha = e_T^2 / (e_T^2 + (4 e_tau)^2)``.
+
+        Interpolating ``tau`` is exact where it is linear, which an optically thick cell needs:
+        a homogeneous slab of tau = 1e3 under the former 64^3 transmittance cache came out up
+        to e^7 too bright (tests/render/test_thick.py). Interpolating ``T`` errs less across a
+        thin medium's kinks: on nebula-shell the optical-depth cache alone had up to 2x the
+        image error of the transmittance cache (benchmarks/RESULTS_render.md)."""
+        r = round(table.shape[0] ** (1 / 3)) - 1
+        box = scene.medium.bounds.astype(x.dtype)
+        u = jnp.clip((x - box[0]) / (box[1] - box[0]) * r, 0.0, float(r))
+        i0f = jnp.minimum(jnp.floor(u), r - 1.0)
+        f = u - i0f
+        i0 = i0f.astype(jnp.int32)
+        n = r + 1
+        ix = jnp.stack([i0[0], i0[0] + 1])
+        iy = jnp.stack([i0[1], i0[1] + 1])
+        iz = jnp.stack([i0[2], i0[2] + 1])
+        flat = ((iz[:, None, None] * n + iy[None, :, None]) * n + ix[None, None, :]).reshape(8)
+        w = (jnp.stack([1.0 - f[2], f[2]])[:, None, None] * jnp.stack([1.0 - f[1], f[1]])[
+            None, :, None] * jnp.stack([1.0 - f[0], f[0]])[None, None, :]).reshape(8)
+        vals = table.at[flat].get(mode="promise_in_bounds")  # (8, 3 n_wl), one gather
+        tau_lin, T_lin, alpha = jnp.split(jnp.dot(w, vals), 3)
+        T = (1.0 - alpha) * T_lin + alpha * jnp.exp(-tau_lin)
+        # where every corner's transmittance underflowed, the interpolated optical depth
+        fi = jnp.finfo(T.dtype)
+        lit = T > fi.tiny / fi.eps
+        return jnp.where(lit, -jnp.log(jnp.where(lit, T, 1.0)), tau_lin)
+
+    def _light_tau(self, scene, prepared, li, x, wi, dist):
         if prepared is not None:
-            return jnp.stack([g.density_at(x) for g in prepared[li]]) * jnp.ones(
-                (scene.n_wavelengths,), x.dtype)
-        return jnp.exp(-scene.spectrum(self._shadow_tau(scene.medium, x, wi, dist)))
+            return self._cached_tau(scene, prepared[li], x) * jnp.ones((scene.n_wavelengths,),
+                                                                        x.dtype)
+        return scene.spectrum(self._shadow_tau(scene.medium, x, wi, dist))
 
     def _visible(self, scene, x, wi, dist):
         return surface_visible(scene, x, wi, dist)
 
-    def _direct(self, scene, prepared, x, direction):
-        """sigma_s-free in-scattered radiance sum_l p(cos) L_l T_l at one point."""
-        medium = scene.medium
-        ph = medium.phase_at(x)
-        total = jnp.zeros((scene.n_wavelengths,), x.dtype)
+    def _direct_parts(self, scene, prepared, x, direction):
+        """``(P, tau)`` with ``P exp(-tau)`` the sigma_s-free in-scattered radiance
+        ``sum_l p(cos) L_l T_l`` at one point: ``P = sum_l p L_l`` over the visible lights and
+        ``tau`` their shadow optical depth (for several lights the effective one,
+        ``-ln sum_l (p L_l / P) T_l``; 0 where no light is visible)."""
+        ph = scene.medium.phase_at(x)
+        cs, taus = [], []
         for li, light in enumerate(scene.delta_lights):
             wi, Li, dist = light.sample(x, None)
-            T = self._light_T(scene, prepared, li, light, x, wi, dist)
             vis = self._visible(scene, x, wi, dist)
             p = scene.spectrum(jnp.asarray(ph.eval(jnp.dot(wi, direction))))
-            total = total + jnp.where(vis, p * scene.spectrum(Li) * T, 0.0)
-        return total
+            cs.append(jnp.where(vis, p * scene.spectrum(Li), 0.0))
+            taus.append(self._light_tau(scene, prepared, li, x, wi, dist))
+        if len(cs) == 1:
+            return cs[0], taus[0]
+        c, tau = jnp.stack(cs), jnp.stack(taus)
+        P = jnp.sum(c, axis=0)
+        lit = c > 0
+        m = jnp.min(jnp.where(lit, tau, jnp.inf), axis=0)
+        m = jnp.where(jnp.isfinite(m), m, 0.0)
+        s = jnp.sum(c * jnp.exp(-(tau - m)), axis=0) / jnp.where(P > 0, P, 1.0)
+        return P, jnp.where(P > 0, m - jnp.log(jnp.where(P > 0, s, 1.0)), 0.0)
+
+    def _direct(self, scene, prepared, x, direction):
+        """sigma_s-free in-scattered radiance sum_l p(cos) L_l T_l at one point."""
+        P, tau = self._direct_parts(scene, prepared, x, direction)
+        return P * jnp.exp(-tau)
 
     # -- camera ray ------------------------------------------------------------------------
     def _nodes(self, scene, origin, direction, t0, t1):
@@ -243,15 +379,15 @@ class SingleScattering(AbstractIntegrator):
             tau = jnp.concatenate([(sig[0] * (ts[0] - t0))[None], inc], 0)
             tau = jnp.cumsum(tau, axis=0)
             tau_end = tau[-1] + sig[-1] * (t1 - ts[-1])
-        T = jnp.exp(-tau)
-        src = jnp.zeros_like(T)
+        # each term's transmittances integrated over its step as exponentials (_exp_step_sum)
+        L = jnp.zeros(tau.shape[1:], dtype)
         if medium.scatters and scene.delta_lights:
             ss = jax.vmap(lambda x: scene.spectrum(medium.sigma_s(x)))(xs)
-            direct = jax.vmap(lambda x: self._direct(scene, prepared, x, direction))(xs)
-            src = src + ss * direct
+            P, tau_l = jax.vmap(lambda x: self._direct_parts(scene, prepared, x, direction))(xs)
+            L = L + _exp_step_sum(w[:, None] * ss * P, tau + tau_l)
         if medium.emits:
-            src = src + jax.vmap(lambda x: scene.spectrum(medium.emission(x)))(xs)
-        L = jnp.sum(w[:, None] * T * src, axis=0)
+            eps = jax.vmap(lambda x: scene.spectrum(medium.emission(x)))(xs)
+            L = L + _exp_step_sum(w[:, None] * eps, tau)
         T_end = jnp.exp(-tau_end)
         hit = jnp.isfinite(t_surf)
         if scene.surface is not None and scene.delta_lights:

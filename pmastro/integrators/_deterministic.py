@@ -211,8 +211,7 @@ class SingleScattering(AbstractIntegrator):
         """The light cache: each light's shadow optical depth ``tau`` on the (R + 1)^3 lattice
         of the corners of R^3 cells over the medium's bounds (lookups inside the bounds never
         clamp), its transmittance and a per-corner weight ``alpha`` (below), in one table
-        (corners x 3 n_wl)
-        read by one 8-corner gather per lookup (:meth:`_cached_tau`)."""
+        (corners x 3 n_wl) read by one 8-corner gather per lookup (:meth:`_cached_tau`)."""
         r = self._cache_resolution(scene)
         if r is None or not scene.medium.scatters or not scene.delta_lights:
             return None

@@ -25,3 +25,17 @@ if os.environ.get("PMASTRO_TEST_XLA", "legacy") != "stock":
     from pmastro.cli import use_loop_emitters  # (no JAX client exists yet: nothing has run)
 
     use_loop_emitters()
+
+
+import pytest  # noqa: E402
+
+
+@pytest.fixture(autouse=True)
+def _restore_precision():
+    """The CLIs switch float64 on for their jobs (``pmastro fit``, ``planeparallel``,
+    ``dehaze``, ``render --x64``), process-wide; tests that call them in-process would leave
+    every later test of their worker in float64, so the float32 leg would check less than it
+    says. Each test starts (and ends) in the leg's precision."""
+    jax.config.update("jax_enable_x64", X64)
+    yield
+    jax.config.update("jax_enable_x64", X64)

@@ -16,7 +16,8 @@ from pmastro.planeparallel import Layers, solve
 from pmastro.planeparallel._math import assoc_legendre
 from pmastro.planeparallel._solver import _nt_corrections
 
-jax.config.update("jax_enable_x64", True)
+# float64 checks (they used to switch float64 on at import, for every module collected after)
+pytestmark = pytest.mark.skipif(not jax.config.jax_enable_x64, reason="float64 checks")
 
 VIEW_MU = [0.1, 0.3, 0.5, 0.7, 0.9, 1.0]
 DPHI = [0.0, 60.0, 180.0]

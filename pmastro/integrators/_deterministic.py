@@ -32,7 +32,8 @@ def _van_leer(a, b):
     """The harmonic-mean slope ``2ab / (a + b)`` of two one-sided differences of the same sign,
     else 0 (van Leer's limiter): at most twice the smaller, so a linear reconstruction with
     it stays between the neighbours, and, unlike minmod, smooth wherever ``ab > 0``."""
-    pos = a * b > 0
+    fi = jnp.finfo(a.dtype)
+    pos = a * b > fi.tiny / fi.eps  # (tinier products: their derivatives would overflow)
     return jnp.where(pos, 2.0 * a * b / jnp.where(pos, a + b, 1.0), 0.0)
 
 
@@ -70,9 +71,10 @@ def _exp_step_sum(c, phi):
     us = jnp.where(small, 1.0, u)
     # exp(-phi) sinh(u)/u and exp(-phi) (u cosh u - sinh u) / (2 u^2) as exp(-(phi - u)) x
     # functions of e^{-2u}: phi - u >= 0 keeps both finite
-    e2 = jnp.exp(-2.0 * us)
+    e1 = jnp.exp(-us)
+    e2 = e1 * e1  # (not sqrt(e2) below: its derivative at an underflowed 0 is inf, then NaN)
     base = jnp.exp(-(phi - us))
-    ephi = base * jnp.sqrt(e2)  # = exp(-phi) (also with the placeholder u = 1): no third exp
+    ephi = base * e1  # = exp(-phi) (also with the placeholder u = 1): no third exp
     h = 0.5 * base / us
     sh = h * (1.0 - e2)
     cr = 0.5 * h * ((1.0 + e2) - (1.0 - e2) / us)
@@ -250,7 +252,9 @@ class SingleScattering(AbstractIntegrator):
                 e_T = e_T + jnp.abs(d1 * d1 - d2)
             # tau only where its error is clearly the smaller (a factor 4 in the leading term):
             # on nebula-shell's kinks at coarse caches an even share cost up to 1.5x in error
-            alpha = e_T**2 / (e_T**2 + (4.0 * e_tau) ** 2 + jnp.finfo(tau.dtype).tiny)
+            # (+1e-12: below 1e-6 in optical depth the choice does not matter, and the ratio's
+            # derivative stays finite in float32)
+            alpha = e_T**2 / (e_T**2 + (4.0 * e_tau) ** 2 + 1e-12)
             caches.append(jnp.concatenate([tau, jnp.exp(-tau), alpha], -1).reshape(
                 -1, 3 * tau.shape[-1]))
         return tuple(caches)

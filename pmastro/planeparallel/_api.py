@@ -234,6 +234,12 @@ def _check_static(nstr, n_modes, n_moments):
                          f"chi_nstr).")
 
 
+def _shortest(a):
+    """``[0.6, 0.2]`` for an array as given, in its own dtype's shortest repr (a float32 array's
+    ``tolist()`` would show 0.6000000238418579)."""
+    return "[" + ", ".join(np.format_float_positional(v, unique=True, trim="0") for v in a) + "]"
+
+
 def _check_view_mu(view_mu, weak_dtype=None):
     mu = as_float_host("view_mu", view_mu, ndim=1, weak_dtype=weak_dtype)
     if mu.shape[0] == 0:
@@ -248,11 +254,11 @@ def _check_view_mu(view_mu, weak_dtype=None):
         return mu
     a = np.asarray(mu)
     if np.any((a <= 0) | (a > 1)):
-        raise ValueError(f"view_mu={a.tolist()} is not allowed: every view cosine must lie in "
+        raise ValueError(f"view_mu={_shortest(a)} is not allowed: every view cosine must lie in "
                          f"(0, 1] (outputs are upwelling at the top and downwelling at the "
                          f"bottom for each).")
     if np.any(np.diff(a) <= 0):
-        raise ValueError(f"view_mu={a.tolist()} is not allowed: view cosines must be sorted, "
+        raise ValueError(f"view_mu={_shortest(a)} is not allowed: view cosines must be sorted, "
                          f"strictly increasing.")
     return mu
 

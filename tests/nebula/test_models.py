@@ -174,9 +174,10 @@ def test_regularisers():
     assert float(nebula.smoothness(jnp.ones((4, 4)))) == 0.0
     un = np.asarray(u)
     ref = sum(float(np.sum(np.diff(un, axis=a) ** 2)) for a in range(3))
-    assert abs(float(jax.jit(nebula.smoothness)(u)) - ref) < 1e-9
+    eps = float(jnp.finfo(u.dtype).eps)  # the sums round at the array's precision
+    assert abs(float(jax.jit(nebula.smoothness)(u)) - ref) < max(1e-9, 16 * eps * ref)
     tv = float(nebula.total_variation(jnp.ones((4, 4)), eps=1e-3))
-    assert abs(tv - 9 * 1e-3) < 1e-12
+    assert abs(tv - 9 * 1e-3) < max(1e-12, 16 * eps * 9e-3)
     assert np.isfinite(float(jax.jit(jax.grad(nebula.total_variation))(u).sum()))
 
 

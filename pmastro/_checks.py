@@ -34,7 +34,7 @@ def _first_bad(x, bad) -> str:
     return f"{a[idx].item()!r} at index {idx}" if a.size > 6 else _show(a)
 
 
-def _host_numeric(name: str, x):
+def host_numeric(name: str, x):
     """``x`` as a NumPy array, refusing strings and non-numeric values by name."""
     if isinstance(x, (str, bytes)):
         raise TypeError(f"{name} must be a number or an array of numbers, got {x!r}.")
@@ -58,10 +58,36 @@ def _check_ndim(name: str, a, ndim):
     return a
 
 
+def _check_fits(name: str, a, dtype):
+    """Refuse finite values that the float ``dtype`` they are cast to cannot hold (a float64
+    1e40 would become inf in float32, with only a NumPy warning)."""
+    if np.issubdtype(a.dtype, np.complexfloating):
+        a = a.real
+    if a.size == 0 or not np.issubdtype(dtype, np.floating):
+        return
+    big = np.finfo(dtype).max
+    with np.errstate(invalid="ignore", over="ignore"):
+        bad = np.isfinite(a) & (np.abs(a.astype(np.float64, copy=False)) > big)
+    if bad.any():
+        raise ValueError(
+            f"{name}={_first_bad(a, bad)} is outside the range of {np.dtype(dtype).name} "
+            f"(|x| <= {big:.8g}), the precision in use; enable float64 "
+            "(JAX_ENABLE_X64=1) for larger values.")
+
+
+def _target_float(a):
+    """The float dtype JAX gives the NumPy array ``a`` (its own if floating, else the
+    default float), canonicalised to the precision in use."""
+    if np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.complexfloating):
+        dt = jax.dtypes.canonicalize_dtype(a.dtype)
+        return np.finfo(dt).dtype
+    return jax.dtypes.canonicalize_dtype(jnp.result_type(float))
+
+
 def as_float_array(name: str, x, *, ndim: int | tuple[int, ...] | None = None):
     """Convert ``x`` to a floating jax array (default float dtype); check dimensionality."""
-    if not _is_traced(x):
-        _host_numeric(name, x)
+    if not _is_traced(x) and not isinstance(x, jax.Array):
+        _check_fits(name, (a := host_numeric(name, x)), _target_float(a))
     arr = jnp.asarray(x)
     if not jnp.issubdtype(arr.dtype, jnp.floating):
         arr = arr.astype(jnp.result_type(float))
@@ -79,7 +105,10 @@ def as_float_host(name: str, x, *, ndim: int | tuple[int, ...] | None = None,
     ``weak_dtype`` (e.g. the float32 of a float32 column; default: JAX's default float)."""
     if _is_traced(x) or isinstance(x, jax.Array):
         return as_float_array(name, x, ndim=ndim)
-    a = _host_numeric(name, x)
+    a = host_numeric(name, x)
+    _check_fits(name, a, weak_dtype if (weak_dtype is not None and isinstance(x, (int, float))
+                                        and not isinstance(x, (bool, np.generic)))
+                else _target_float(a))
     if (isinstance(x, (int, float)) and not isinstance(x, (bool, np.generic))
             and weak_dtype is not None):
         a = np.asarray(x, weak_dtype)

@@ -64,6 +64,7 @@ from . import lights as L
 from . import media as M
 from . import phase as P
 from . import surfaces as S
+from ._checks import host_numeric
 from .camera import Fisheye, Orthographic, Perspective
 from .integrators import EmissionAbsorption, PathTracer, SingleScattering, SingleScatteringMC
 from .scene import Scene
@@ -113,6 +114,16 @@ def _take(ctx, table: dict, where: str, allowed: dict):
     if missing:
         raise ctx.err(f"{where}.{missing[0]}", "missing (required)")
     return dict(table)
+
+
+def _radians(ctx, where, d):
+    """``orientation_deg`` (default 0, 0, 0) in radians, refused by name if not numeric."""
+    key = f"{where}.orientation_deg"
+    try:
+        a = host_numeric(key, d.get("orientation_deg", (0.0, 0.0, 0.0)))
+    except TypeError as e:
+        raise ctx.err(key, str(e)) from None
+    return np.radians(a.astype(np.float64))
 
 
 def _build(ctx, where, fn, *args, **kwargs):
@@ -233,7 +244,7 @@ def _medium(ctx, i, spec):
         kw, power = _species_kwargs(ctx, where, d)
         m = _build(ctx, where, M.EllipsoidalShell, d["semi_axes"], d["width"],
                    d.get("peak", 1.0), center=d.get("center", (0.0, 0.0, 0.0)),
-                   orientation=np.radians(d.get("orientation_deg", (0.0, 0.0, 0.0))),
+                   orientation=_radians(ctx, where, d),
                    bounds=d.get("bounds"), **kw)
     elif t == "bipolar":
         d = _take(ctx, spec, where, {**common, "waist_radius": True, "lobe_radius": True,
@@ -244,7 +255,7 @@ def _medium(ctx, i, spec):
         m = _build(ctx, where, M.BipolarNebula, d["waist_radius"], d["lobe_radius"],
                    d["width"], d.get("peak", 1.0), sharpness=d.get("sharpness", 2.0),
                    center=d.get("center", (0.0, 0.0, 0.0)),
-                   orientation=np.radians(d.get("orientation_deg", (0.0, 0.0, 0.0))),
+                   orientation=_radians(ctx, where, d),
                    bounds=d.get("bounds"), **kw)
     elif t == "earth_atmosphere":
         from .sky import earth_atmosphere

@@ -27,7 +27,15 @@ if os.environ.get("PMASTRO_TEST_XLA", "legacy") != "stock":
     use_loop_emitters()
 
 
+import numpy as np  # noqa: E402
 import pytest  # noqa: E402
+
+
+def rounding_rtol(f64: float = 1e-12, ulps32: int = 64) -> float:
+    """The relative bound for two computations of the same value that differ only in rounding
+    (summation order, fusion, batching): ``f64`` in float64, ``ulps32`` float32 epsilons in the
+    float32 leg (7.6e-6 at 64: the largest difference seen there was 11 eps)."""
+    return f64 if X64 else ulps32 * float(np.finfo(np.float32).eps)
 
 
 @pytest.fixture(autouse=True)

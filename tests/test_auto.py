@@ -8,7 +8,7 @@ from pathlib import Path
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import X64
+from conftest import X64, rounding_rtol
 
 from pmastro import auto, media, phase
 from pmastro.camera import Perspective
@@ -135,8 +135,10 @@ def test_auto_planeparallel_meets_tolerance_against_disort():
     # the returned solution is the one at the stream count reported; at 0.1 it comes from the
     # first rungs solved in one call (pmastro.planeparallel.solve_ladder)
     sol, n = chosen[1e-1]
-    np.testing.assert_array_equal(np.asarray(sol.toa_up_I),
-                                  np.asarray(solve(lay, nstr=n, **kw).toa_up_I))
+    # (bit-equal in float64; float32 rounds the batched and the single solve differently)
+    np.testing.assert_allclose(np.asarray(sol.toa_up_I),
+                               np.asarray(solve(lay, nstr=n, **kw).toa_up_I),
+                               rtol=rounding_rtol(0.0), atol=0)
 
 
 def test_planeparallel_choice_checks_first():

@@ -90,3 +90,16 @@ def test_traced_bad_value_is_reported_by_name_at_run_time():
     assert np.isfinite(float(f(jnp.asarray(0.5))))
     with pytest.raises(Exception, match=r"HenyeyGreenstein\.g"):
         f(jnp.asarray(1.5)).block_until_ready()
+
+
+def test_value_beyond_the_float_range_in_use_is_named():
+    """In float32 a finite float64 input above 3.4e38 would become inf (NumPy only warns); it
+    is refused by name instead. In float64 it is a valid number."""
+    if jax.config.jax_enable_x64:
+        m = media.EllipsoidalShell([1e40, 1.0, 1.0], 0.1, sigma_t=1.0)
+        assert np.isfinite(np.asarray(m.semi_axes)).all()
+        return
+    with pytest.raises(ValueError, match=r"EllipsoidalShell\.semi_axes=.*2\.0*e\+39.*float32"):
+        media.EllipsoidalShell([1.0, 2e39, 1.0], 0.1, sigma_t=1.0)
+    with pytest.raises(ValueError, match=r"Homogeneous\.sigma_t=1e\+40.*float32"):
+        media.Homogeneous(1e40)

@@ -632,7 +632,10 @@ class PhotonMapBeam(_Common, AbstractIntegrator):
             xp = photons.position[pid]
             rel = xp - origin[None, :]
             tp = rel @ direction
-            d2 = jnp.sum(rel * rel, axis=-1) - tp * tp
+            # squared distance to the ray from the perpendicular part (|rel|^2 - tp^2 cancels:
+            # in float32, from 3 units away, it was off by ~6e-4 of r^2 for r = 0.07)
+            perp = rel - tp[:, None] * direction[None, :]
+            d2 = jnp.sum(perp * perp, axis=-1)
             # counted only in the cell that holds its projection point: exactly once
             ok = ok & (d2 < r * r) & (tp >= t_in) & (tp < t_out) & (tp >= 0)
             cos = -(photons.direction[pid] @ direction)

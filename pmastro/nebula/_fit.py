@@ -42,14 +42,29 @@ class Noise:
 
 
 def _poisson_dev_residual(d, m):
-    """sign(m - d) sqrt(2 (m - d + d log(d / m))) with finite gradients at d = m and d = 0."""
+    """sign(m - d) sqrt(2 (m - d + d log(d / m))), stable in both precisions.
+
+    With ``x = (d - m) / m`` the deviance is ``2 m f(x)``, ``f(x) = (1 + x) log1p(x) - x``.
+    Near ``d = m`` the direct ``f`` cancels (its relative error is ~eps/|x|: in float32 it
+    rounded to 0 within ~3e-4 of the model and the square root's derivative became inf), so
+    for ``|x| < 0.1`` the residual is ``-x sqrt(2 m h(x))`` with ``h = f / x^2`` from its
+    series ``sum_{n>=2} (-x)^(n-2) / (n (n - 1))`` (16 terms: truncation < 1e-18 relative);
+    it equals the Pearson residual ``(m - d) / sqrt(m)`` at ``d = m`` and is smooth there.
+    ``d = 0`` gives ``f = 1`` (the ``d log d`` term is 0)."""
     m = jnp.maximum(m, 1e-12)
-    dlog = jnp.where(d > 0, d * jnp.log(jnp.where(d > 0, d, 1.0) / m), 0.0)
-    dev = jnp.maximum(2.0 * (m - d + dlog), 0.0)
-    near = jnp.abs(m - d) < 1e-6 * (1.0 + m)
-    pearson = (m - d) / jnp.sqrt(m)
-    safe = jnp.sqrt(jnp.where(near, 1.0, dev))
-    return jnp.where(near, pearson, jnp.sign(m - d) * safe)
+    x = (d - m) / m
+    small = jnp.abs(x) < 0.1
+    xs = jnp.where(small, x, 0.0)
+    h = jnp.zeros_like(xs)
+    for n in range(17, 1, -1):  # Horner in -x
+        h = 1.0 / (n * (n - 1)) - xs * h
+    r_small = -xs * jnp.sqrt(2.0 * m * h)
+    xb = jnp.where(small, 1.0, x)
+    pos = d > 0
+    dlog = jnp.where(pos, (1.0 + xb) * jnp.log1p(jnp.where(pos, xb, 0.0)), 0.0)
+    f = jnp.maximum(dlog - xb, jnp.finfo(jnp.result_type(xb)).tiny)
+    r_big = -jnp.sign(xb) * jnp.sqrt(2.0 * m * f)
+    return jnp.where(small, r_small, r_big)
 
 
 def _pixel_weights(data, mask, weights):
@@ -123,13 +138,26 @@ def _result_msg(sol):
     return ok, str(msg)
 
 
+def _default_tol(tol, wanted: float, dtype) -> float:
+    """``tol``, or if None ``wanted`` raised to ``sqrt(eps)`` of ``dtype`` (the usual floor
+    for a minimiser: the objective resolves a minimum's position to ~sqrt(eps) only). In
+    float32 (sqrt(eps) = 3.5e-4) a 1e-6, and even a 1e-4, stopping test was never met: the
+    LM fits in tests/nebula/test_fit.py reached the float64 optimum's pulls to 1e-6 and
+    then ran to ``max_steps``, no step decreasing the rounded objective any more."""
+    return float(tol) if tol is not None else max(wanted, float(jnp.finfo(dtype).eps) ** 0.5)
+
+
 def fit_lm(model, space: ParamSpace, data, noise: Noise, *, mask=None, weights=None,
-           theta0=None, rtol: float = 1e-6, atol: float = 1e-6, max_steps: int = 256):
+           theta0=None, rtol: float | None = None, atol: float | None = None,
+           max_steps: int = 256):
     """Levenberg-Marquardt (optimistix) on the normalised residuals, inside the parameter
     bounds; returns a :class:`FitResult` with the Gauss-Newton covariance ``(J^T J)^-1``
-    (forward-mode J in the model parameters; meaningful for an optimum inside the bounds)."""
+    (forward-mode J in the model parameters; meaningful for an optimum inside the bounds).
+    ``rtol``, ``atol``: the solver's; by default 1e-6, or sqrt(eps) where the data's float
+    dtype (float32) cannot meet that."""
     res = make_residuals(model, space, data, noise, mask, weights)
     dtype = jnp.asarray(data).dtype
+    rtol, atol = _default_tol(rtol, 1e-6, dtype), _default_tol(atol, 1e-6, dtype)
     theta0 = space.initial() if theta0 is None else theta0
     u0 = jnp.asarray(space.to_unbounded(theta0), dtype)
     solver = optx.LevenbergMarquardt(rtol=rtol, atol=atol)
@@ -176,11 +204,14 @@ def regulariser(kind: str, weight: float, key: str, reference=None):
 
 
 def fit_matrix_free(model, space: ParamSpace, data, noise: Noise, *, reg=None, mask=None,
-                    weights=None, theta0=None, rtol: float = 1e-7, atol: float = 1e-7,
-                    max_steps: int = 2000, solver: str = "lbfgs"):
+                    weights=None, theta0=None, rtol: float | None = None,
+                    atol: float | None = None, max_steps: int = 2000, solver: str = "lbfgs"):
     """Minimise ``0.5 |r(theta)|^2 + reg(params)`` matrix-free (L-BFGS or nonlinear CG; each
-    step costs one forward and one reverse pass). No covariance is formed (``None``)."""
+    step costs one forward and one reverse pass). No covariance is formed (``None``).
+    ``rtol``, ``atol``: by default 1e-7, or sqrt(eps) of the data's float dtype if larger."""
     res = make_residuals(model, space, data, noise, mask, weights)
+    dtype = jnp.asarray(data).dtype
+    rtol, atol = _default_tol(rtol, 1e-7, dtype), _default_tol(atol, 1e-7, dtype)
 
     def objective(theta, _):
         f = 0.5 * jnp.sum(res(theta) ** 2)
@@ -217,7 +248,8 @@ def fit_shell_to_voxel_views(model, data, noise: Noise, *, max_steps: int = 200)
     inv = 1.0 / jnp.asarray(noise.sigma)
     d = jnp.asarray(data)
     sol = optx.least_squares(lambda th, _: ((model.images_of(vol(th)) - d) * inv).ravel(),
-                             optx.LevenbergMarquardt(rtol=1e-8, atol=1e-8),
+                             optx.LevenbergMarquardt(rtol=_default_tol(None, 1e-8, d.dtype),
+                                                     atol=_default_tol(None, 1e-8, d.dtype)),
                              jnp.asarray([0.0, 0.0, 0.0, 0.5 * h, 0.1 * h, 0.0], d.dtype),
                              max_steps=max_steps, throw=False)
     v = vol(sol.value)

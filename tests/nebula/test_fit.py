@@ -76,3 +76,36 @@ def test_matrix_free_axisymmetric_single_view():
     est = np.exp(res.params["log_n"])
     err = np.linalg.norm(est - true) / np.linalg.norm(true)
     assert err < 0.1, err
+
+
+def _deviance_residual_exact(d: float, m: float) -> float:
+    """sign(m - d) sqrt(2 (m - d + d log(d/m))) in 50-digit decimal arithmetic."""
+    from decimal import Decimal, localcontext
+
+    with localcontext() as ctx:
+        ctx.prec = 50
+        dd, mm = Decimal(d), Decimal(m)
+        dev = 2 * (mm - dd + (dd * (dd / mm).ln() if dd > 0 else 0))
+        return (1.0 if mm > dd else -1.0) * float(max(dev, Decimal(0)).sqrt())
+
+
+def test_poisson_deviance_residual_is_accurate_and_smooth():
+    """Against 50-digit arithmetic from d = m (where the direct formula cancels: in float32 it
+    rounded to 0 within ~3e-4 of the model, and the square root's derivative was inf) to
+    far tails, in the precision in use: within 8 eps, with finite gradients."""
+    import jax
+
+    from pmastro.nebula._fit import _poisson_dev_residual
+
+    dt = jnp.result_type(float)
+    eps = float(jnp.finfo(dt).eps)
+    grad = jax.jit(jax.grad(lambda d, m: _poisson_dev_residual(d, m), argnums=1))
+    for d in (0.0, 1.0, 7.0, 100.0, 1e4):
+        for e in (-0.5, -0.09, -1e-3, -1e-6, 0.0, 1e-7, 1e-4, 0.0999, 0.1, 0.5, 3.0, 100.0):
+            m = d * (1 + e) if d else abs(e) + 1e-3
+            dj, mj = jnp.asarray(d, dt), jnp.asarray(m, dt)
+            got = float(_poisson_dev_residual(dj, mj))
+            want = _deviance_residual_exact(float(dj), float(mj))
+            # (m rounded to the dtype is the input, so the bound is on the function alone)
+            assert abs(got - want) <= 8 * eps * abs(want) + 1e-300, (d, m, got, want)
+            assert np.isfinite(float(grad(dj, mj))), (d, m)

@@ -10,6 +10,7 @@ import emcee
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import rounding_rtol
 from nebula_util import TRUTH, shell_problem, write_spec
 
 from pmastro import nebula
@@ -29,10 +30,11 @@ def test_vectorised_log_prob_equals_per_walker():
     assert vec[3] == -np.inf and per[3] == -np.inf
     np.testing.assert_array_equal(np.isfinite(vec), np.isfinite(per))
     ok = np.isfinite(vec)
-    np.testing.assert_allclose(vec[ok], per[ok], rtol=1e-12)
+    np.testing.assert_allclose(vec[ok], per[ok], rtol=rounding_rtol())
     # and it is the Gaussian log likelihood (uniform priors)
     m = np.asarray(model(space.unpack(jnp.asarray(th[0]))))
-    np.testing.assert_allclose(vec[0], -0.5 * np.sum(((m - data) / sigma) ** 2), rtol=1e-12)
+    np.testing.assert_allclose(vec[0], -0.5 * np.sum(((m - data) / sigma) ** 2),
+                               rtol=rounding_rtol())
 
 
 def test_walkers_must_be_twice_the_parameters(tmp_path):

@@ -5,6 +5,7 @@ per-layer evaluation, and layers of different structure fall back to it."""
 import jax
 import jax.numpy as jnp
 import numpy as np
+from conftest import rounding_rtol
 
 from pmastro.phase import DoubleHG, HenyeyGreenstein, Isotropic, Rayleigh, mix
 from pmastro.planeparallel import Atmosphere, Layers, _api
@@ -73,5 +74,5 @@ def test_stacked_derivatives_equal_per_layer(monkeypatch):
     leaves_s, leaves_l = jax.tree_util.tree_leaves(g_stack), jax.tree_util.tree_leaves(g_loop)
     assert len(leaves_s) == len(leaves_l) > 2
     for s, r in zip(leaves_s, leaves_l, strict=True):
-        np.testing.assert_allclose(s, r, rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(s, r, rtol=rounding_rtol(), atol=1e-2 * rounding_rtol())
         assert np.all(np.isfinite(s))

@@ -12,6 +12,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import rounding_rtol
 
 from pmastro import media, phase
 from pmastro.camera import Perspective
@@ -53,6 +54,12 @@ def _random_photons(n, seed=0):
     return pos, d, power, valid
 
 
+def _as_seen(a):
+    """``a`` rounded to the precision the kernels compute in (float32 in the float32 leg),
+    back in float64: the brute-force references start from the same inputs."""
+    return np.asarray(jnp.asarray(a)).astype(np.float64)
+
+
 def test_knn_grid_matches_brute_force():
     pos, d, power, valid = _random_photons(3000)
     integ = PhotonMapKNN(10, k=12, max_radius=0.2, grid_cells=16, chunk=32)
@@ -65,12 +72,13 @@ def test_knn_grid_matches_brute_force():
     qs = np.concatenate([rng.uniform(-1, 1, (40, 3)), 0.3 + 0.05 * rng.standard_normal((10, 3))])
     idx, d2 = jax.vmap(lambda q: integ._neighbours(ph, grid, q))(jnp.asarray(qs))
     idx, d2 = np.asarray(idx), np.asarray(d2)
+    pos, qs = _as_seen(pos), _as_seen(qs)  # brute force on the inputs in the precision used
     for q, ii, dd in zip(qs, idx, d2, strict=True):
         dist2 = np.sum((pos - q) ** 2, axis=1)
         dist2[~valid] = np.inf
         dist2[dist2 > 0.04] = np.inf
         want = np.sort(dist2)[:12]
-        np.testing.assert_allclose(np.sort(dd), want, rtol=1e-12)
+        np.testing.assert_allclose(np.sort(dd), want, rtol=rounding_rtol())
         got = set(e[ii[ii >= 0]].tolist())
         assert got == set(np.flatnonzero(dist2 <= want[np.isfinite(want)].max()).tolist()
                           if np.isfinite(want).any() else [])
@@ -104,6 +112,9 @@ def test_beam_grid_matches_brute_force():
     dirs.append(np.array([1.0, 0.0, 0.0]))
     L = jax.vmap(lambda o, w: integ.radiance(scene, o, w, None, (ph, grid, None)))(
         jnp.asarray(np.array(origins)), jnp.asarray(np.array(dirs)))
+    pos, power = _as_seen(pos), _as_seen(power)
+    origins, dirs = _as_seen(np.array(origins)), _as_seen(np.array(dirs))
+    r, sig = float(_as_seen(r)), float(_as_seen(sig))
     for o, w, got in zip(origins, dirs, np.asarray(L)[:, 0], strict=True):
         rel = pos - o
         tp = rel @ w
@@ -113,7 +124,7 @@ def test_beam_grid_matches_brute_force():
         sel = valid & (dist2 < r * r) & (tp >= 0)
         want = np.sum(power[sel, 0] * T[sel]) / (4 * np.pi) / (np.pi * r * r)
         assert sel.sum() > 0 or want == 0
-        np.testing.assert_allclose(got, want, rtol=1e-10, atol=1e-300)
+        np.testing.assert_allclose(got, want, rtol=rounding_rtol(1e-10), atol=1e-300)
 
 
 def _collision_probability(sigma_t):
@@ -137,7 +148,7 @@ def test_photon_powers_are_albedo_powers_and_collisions_binomial():
     phi0 = 4 * np.pi * I0 / N
     for k in (1, 2, 3):  # before Russian roulette: deterministic weights
         sel = valid & (depth == k)
-        np.testing.assert_allclose(P[sel], phi0 * alb**k, rtol=1e-12)
+        np.testing.assert_allclose(P[sel], phi0 * alb**k, rtol=rounding_rtol())
     assert np.all(P[~valid] == 0)
     # number of photons with a first collision ~ Binomial(N, p): 4 sigma
     p = _collision_probability(sig)
@@ -230,11 +241,12 @@ def test_deterministic_given_seed_and_directional_light():
     assert not np.array_equal(np.asarray(a.position), np.asarray(c.position))
     # a directional light's photons carry E pi R^2 / N (R: half the bounds' diagonal)
     P = np.asarray(a.power)[np.asarray(a.valid) & (np.asarray(a.depth) == 1), 0]
-    np.testing.assert_allclose(P, 0.8 * np.pi * (3**0.5 * 1.001) ** 2 / 500, rtol=1e-12)
+    np.testing.assert_allclose(P, 0.8 * np.pi * (3**0.5 * 1.001) ** 2 / 500,
+                               rtol=rounding_rtol())
     # they enter through the lit faces, travelling against to_sun (first event's direction)
     d = np.asarray(a.direction)[np.asarray(a.valid) & (np.asarray(a.depth) == 1)]
     to_sun = np.array([0.3, 1.0, 0.2]) / np.linalg.norm([0.3, 1.0, 0.2])
-    np.testing.assert_allclose(d @ to_sun, -1.0, rtol=1e-12)
+    np.testing.assert_allclose(d @ to_sun, -1.0, rtol=rounding_rtol())
 
 
 def test_bad_inputs():

@@ -8,6 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..lights import PointLight
+from ..media._grid import trilinear_corners
 from ..transmittance import AbstractDeterministicEstimator, RayMarching
 from ._base import AbstractIntegrator, surface_distance, surface_visible
 
@@ -275,17 +276,7 @@ class SingleScattering(AbstractIntegrator):
         image error of the transmittance cache (benchmarks/RESULTS_render.md)."""
         r = round(table.shape[0] ** (1 / 3)) - 1
         box = scene.medium.bounds.astype(x.dtype)
-        u = jnp.clip((x - box[0]) / (box[1] - box[0]) * r, 0.0, float(r))
-        i0f = jnp.minimum(jnp.floor(u), r - 1.0)
-        f = u - i0f
-        i0 = i0f.astype(jnp.int32)
-        n = r + 1
-        ix = jnp.stack([i0[0], i0[0] + 1])
-        iy = jnp.stack([i0[1], i0[1] + 1])
-        iz = jnp.stack([i0[2], i0[2] + 1])
-        flat = ((iz[:, None, None] * n + iy[None, :, None]) * n + ix[None, None, :]).reshape(8)
-        w = (jnp.stack([1.0 - f[2], f[2]])[:, None, None] * jnp.stack([1.0 - f[1], f[1]])[
-            None, :, None] * jnp.stack([1.0 - f[0], f[0]])[None, None, :]).reshape(8)
+        flat, w = trilinear_corners((x - box[0]) / (box[1] - box[0]) * r, (r + 1,) * 3)
         vals = table.at[flat].get(mode="promise_in_bounds")  # (8, 3 n_wl), one gather
         tau_lin, T_lin, alpha = jnp.split(jnp.dot(w, vals), 3)
         T = (1.0 - alpha) * T_lin + alpha * jnp.exp(-tau_lin)

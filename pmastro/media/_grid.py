@@ -25,6 +25,29 @@ def _block_reduce(a, block: int, op, init):
     return r.max(axis=(1, 3, 5)) if op is jax.lax.max else r.min(axis=(1, 3, 5))
 
 
+def trilinear_corners(u, shape_xyz):
+    """Flat indices (x fastest) and weights of the 8 trilinear corners of the point with lattice
+    coordinates ``u`` (node ``i`` at ``u = i``) on a lattice of ``shape_xyz`` nodes; clamped to
+    the edge nodes outside ``[0, n - 1]``, a single-node axis weighted on its one node. One
+    gather with the indices reads all eight corners (faster than eight under XLA:CPU)."""
+    nx, ny, nz = shape_xyz
+    nmax = jnp.array([nx - 1, ny - 1, nz - 1], u.dtype)
+    u = jnp.clip(u, 0.0, nmax)  # clamp-to-edge (a grid's half-voxel band at the faces)
+    i0f = jnp.minimum(jnp.floor(u), jnp.maximum(nmax - 1.0, 0.0))
+    f = u - i0f
+    i0 = i0f.astype(jnp.int32)
+    i1 = jnp.minimum(i0 + 1, jnp.array([nx - 1, ny - 1, nz - 1], jnp.int32))
+    ix = jnp.stack([i0[0], i1[0]])
+    iy = jnp.stack([i0[1], i1[1]])
+    iz = jnp.stack([i0[2], i1[2]])
+    wx = jnp.stack([1.0 - f[0], f[0]])
+    wy = jnp.stack([1.0 - f[1], f[1]])
+    wz = jnp.stack([1.0 - f[2], f[2]])
+    flat = (iz[:, None, None] * ny + iy[None, :, None]) * nx + ix[None, None, :]
+    w = wz[:, None, None] * wy[None, :, None] * wx[None, None, :]
+    return flat.reshape(8), w.reshape(8)
+
+
 class Grid(AbstractDensityMedium):
     """Voxel grid of density, trilinearly interpolated between cell centres.
 
@@ -86,23 +109,7 @@ class Grid(AbstractDensityMedium):
 
     def _corners(self, x):
         """Flat indices of the 8 trilinear corners and their weights."""
-        nx, ny, nz = self.shape_xyz
-        u = self._voxel_coords(x)
-        nmax = jnp.array([nx - 1, ny - 1, nz - 1], x.dtype)
-        u = jnp.clip(u, 0.0, nmax)  # clamp-to-edge inside the half-voxel band at the faces
-        i0f = jnp.minimum(jnp.floor(u), jnp.maximum(nmax - 1.0, 0.0))
-        f = u - i0f
-        i0 = i0f.astype(jnp.int32)
-        i1 = jnp.minimum(i0 + 1, jnp.array([nx - 1, ny - 1, nz - 1], jnp.int32))
-        ix = jnp.stack([i0[0], i1[0]])
-        iy = jnp.stack([i0[1], i1[1]])
-        iz = jnp.stack([i0[2], i1[2]])
-        wx = jnp.stack([1.0 - f[0], f[0]])
-        wy = jnp.stack([1.0 - f[1], f[1]])
-        wz = jnp.stack([1.0 - f[2], f[2]])
-        flat = (iz[:, None, None] * ny + iy[None, :, None]) * nx + ix[None, None, :]
-        w = wz[:, None, None] * wy[None, :, None] * wx[None, None, :]
-        return flat.reshape(8), w.reshape(8)
+        return trilinear_corners(self._voxel_coords(x), self.shape_xyz)
 
     def density_at(self, x):
         """Interpolated density at one point (0 outside the box)."""

@@ -1,10 +1,12 @@
 """Single scattering in optically thick media: the camera-ray step rule and the light cache.
 
-    taskset -c 0 python benchmarks/scripts/ss_thick.py [slab] [shell] [cloud] [speed]
+    taskset -c 0 python benchmarks/scripts/ss_thick.py [slab] [shell] [cloud] [speed] [speed64]
 
 Three tables (float64; all by default), and ``speed``: one line of render seconds, float32 as
 the CLI (the report's 32 x 32 nebula-shell, 128 nodes, 64^3 light cache, 4 rays per pixel; and
-models/atmospheres/orbit.toml as specified), the best of two calls after the first:
+models/atmospheres/orbit.toml as specified; the report's homog-single at 64 nodes, equiangular,
+64 rays per pixel), the best of two calls after the first; ``speed64`` the same in float64 (as
+the report):
 - ``slab``: a homogeneous slab (2 thick, 2e3 wide) under a directional light, viewed at the
   zenith, against its closed form, as a ``Homogeneous`` medium (closed-form optical depths)
   and as a uniform ``Grid`` (camera optical depth by quadrature, shadows from the default
@@ -100,21 +102,24 @@ def cloud():
         print(f"| {sig:g} | " + " | ".join(f"{e:.2e}" for e in errs) + " |", flush=True)
 
 
-def speed():
+def speed(x64=False):
     import time
 
     from pmastro.bench import report
     from pmastro.spec import load
 
-    jax.config.update("jax_enable_x64", False)
+    jax.config.update("jax_enable_x64", x64)
     cam = report.mitsuba_camera()
     sc = report.shell_scene(0.6)
+    hs = report.homog_scene()
     job = load(ROOT / "models/atmospheres/orbit.toml")
     out = []
     for name, f in (("shell", lambda: render(sc, cam, SingleScattering(128, light_cache=64),
                                              spp=4)),
                     ("orbit", lambda: render(job.scene, job.camera, job.integrator,
-                                             spp=job.spp))):
+                                             spp=job.spp)),
+                    ("homog", lambda: render(hs, cam, SingleScattering(
+                        64, sampling="equiangular"), spp=64))):
         f()
         ts = []
         for _ in range(2):
@@ -128,7 +133,8 @@ def speed():
 def main(argv):
     parts = argv or ["slab", "shell", "cloud"]
     for p in parts:
-        {"slab": slab, "shell": shell, "cloud": cloud, "speed": speed}[p]()
+        {"slab": slab, "shell": shell, "cloud": cloud, "speed": speed,
+         "speed64": lambda: speed(True)}[p]()
         print()
     return 0
 

@@ -59,30 +59,49 @@ def _exp_step_sum(c, phi):
     n = phi.shape[0]
     if n < 2:
         return jnp.sum(c * jnp.exp(-phi), axis=0)
-    ends = jnp.zeros((n,) + (1,) * (phi.ndim - 1), bool).at[0].set(True).at[-1].set(True)
-    lo = jnp.concatenate([phi[:1], phi[:-1]], 0)
-    hi = jnp.concatenate([phi[1:], phi[-1:]], 0)
-    beta = jnp.where(ends, 1.0, 0.5) * (hi - lo)
+
+    # One pass over the nodes carrying the two before: each node's term needs its neighbours,
+    # and shifted copies (slices / concatenates) of c and phi made XLA fuse their producers
+    # (node positions, optical depths, phase functions, density gathers) into every consumer:
+    # the equiangular nodes' tan ran 10 times instead of 2, and the report's homog-single
+    # render took 4-6x the midpoint rule's time (benchmarks/RESULTS_render.md). The loop's
+    # inputs are materialised once.
+    def body(carry, x):
+        cp, pp, cc, pc, acc, k = carry
+        cn, pn = x
+        acc = jnp.where(k == 0, acc, acc + _step_term(cp, pp, cc, pc, cn, pn, k == 1))
+        first = k == 0  # node 0 is its own left neighbour
+        return (jnp.where(first, cn, cc), jnp.where(first, pn, pc), cn, pn, acc, k + 1), None
+
+    z = jnp.zeros(c.shape[1:], jnp.result_type(c, phi))
+    init = (z, z, z, z, z, jnp.asarray(0, jnp.int32))
+    (cp, pp, cc, pc, acc, _), _ = jax.lax.scan(body, init, (c, phi))
+    return acc + _step_term(cp, pp, cc, pc, cc, pc, True)  # the last node, one-sided
+
+
+def _step_term(c_lo, p_lo, c, phi, c_hi, p_hi, end):
+    """One node's term of :func:`_exp_step_sum` from its value and its neighbours' (``end``:
+    a first or last node, whose missing neighbour is itself: one-sided slope)."""
+    beta = jnp.where(end, 1.0, 0.5) * (p_hi - p_lo)
     u = jnp.minimum(0.5 * jnp.abs(beta), jnp.maximum(phi, 0.0))      # |u|, capped
     sgn = jnp.where(beta < 0, -1.0, 1.0)
-    c_lo = jnp.concatenate([c[:1], c[:-1]], 0)
-    c_hi = jnp.concatenate([c[1:], c[-1:]], 0)
     gamma = _van_leer(c_hi - c, c - c_lo)
     small = u < 1e-3
     us = jnp.where(small, 1.0, u)
+    inv = 1.0 / us
     # exp(-phi) sinh(u)/u and exp(-phi) (u cosh u - sinh u) / (2 u^2) as exp(-(phi - u)) x
     # functions of e^{-2u}: phi - u >= 0 keeps both finite
     e1 = jnp.exp(-us)
     e2 = e1 * e1  # (not sqrt(e2) below: its derivative at an underflowed 0 is inf, then NaN)
     base = jnp.exp(-(phi - us))
     ephi = base * e1  # = exp(-phi) (also with the placeholder u = 1): no third exp
-    h = 0.5 * base / us
+    h = 0.5 * base * inv
     sh = h * (1.0 - e2)
-    cr = 0.5 * h * ((1.0 + e2) - (1.0 - e2) / us)
+    cr = 0.5 * h * ((1.0 + e2) - (1.0 - e2) * inv)
     u2 = u * u
     sh = jnp.where(small, ephi * (1.0 + u2 / 6.0), sh)
     cr = jnp.where(small, ephi * u * (1.0 / 6.0 + u2 / 60.0), cr)
-    return jnp.sum(c * sh - sgn * gamma * cr, axis=0)
+    return c * sh - sgn * gamma * cr
 
 
 def _background(scene, direction, T_end, hit_surface, dtype):

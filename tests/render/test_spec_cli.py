@@ -155,8 +155,8 @@ def test_render_kill_and_resume_equals_uninterrupted(tmp_path):
     assert not part.exists()
     # refuses to silently restart over an existing checkpoint
     assert cli_main(["render", *base]) == 2
-    # a checkpoint of another render (here: this process renders in float64) is refused
-    assert cli_main(["render", *base, "--resume"]) == 2
+    # a checkpoint of another render (here: a float64 render) is refused
+    assert cli_main(["render", *base, "--resume", "--x64"]) == 2
     assert not part.exists()
     r = subprocess.run([sys.executable, "-m", "pmastro", "render", *base, "--resume"],
                        capture_output=True, text=True, timeout=300)

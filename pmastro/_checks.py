@@ -63,9 +63,12 @@ def _check_fits(name: str, a, dtype):
     1e40 would become inf in float32, with only a NumPy warning)."""
     if np.issubdtype(a.dtype, np.complexfloating):
         a = a.real
-    if a.size == 0 or not np.issubdtype(dtype, np.floating):
+    if (a.size == 0 or not np.issubdtype(dtype, np.floating)
+            or not np.issubdtype(a.dtype, np.floating)):  # (integers: int64 < 1e19 fit)
         return
     big = np.finfo(dtype).max
+    if np.finfo(a.dtype).max <= big:  # a cast to the same or a wider float: nothing to scan
+        return
     with np.errstate(invalid="ignore", over="ignore"):
         bad = np.isfinite(a) & (np.abs(a.astype(np.float64, copy=False)) > big)
     if bad.any():

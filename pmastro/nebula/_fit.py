@@ -247,9 +247,9 @@ def fit_shell_to_voxel_views(model, data, noise: Noise, *, max_steps: int = 200)
 
     inv = 1.0 / jnp.asarray(noise.sigma)
     d = jnp.asarray(data)
+    tol = _default_tol(None, 1e-8, d.dtype)
     sol = optx.least_squares(lambda th, _: ((model.images_of(vol(th)) - d) * inv).ravel(),
-                             optx.LevenbergMarquardt(rtol=_default_tol(None, 1e-8, d.dtype),
-                                                     atol=_default_tol(None, 1e-8, d.dtype)),
+                             optx.LevenbergMarquardt(rtol=tol, atol=tol),
                              jnp.asarray([0.0, 0.0, 0.0, 0.5 * h, 0.1 * h, 0.0], d.dtype),
                              max_steps=max_steps, throw=False)
     v = vol(sol.value)

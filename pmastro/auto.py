@@ -29,7 +29,10 @@ The rule, in four steps (each measured in ``benchmarks/RESULTS_report.md``):
    A setting that changes only ``prepare`` and not the cost of a pixel (the light cache) is
    rendered at the rung above the ascent's base, which the pilot has built already to measure
    d: its error is counted as that rung's, d r / (1 - r), so the pilot stops one build sooner
-   (measured on nebula-shell at 0.1: the 32^3 cache was built only to be thrown away).
+   (measured on nebula-shell at 0.1: the 32^3 cache was built only to be thrown away); and
+   climbing it builds the rung above that one, so the climb is priced at the measured step
+   times the measured growth of ``prepare`` (nebula-shell: auto at 1e-2 in 0.21 s instead of
+   0.53 s, at 1e-3 in 14 s instead of 27 s, the 128^3 cache no longer built).
    (Setting each knob alone from a cheap start fails: errors of different settings cancel,
    e.g. footprint against quadrature error near a point light.) Monte Carlo methods: the
    per-pixel variance from independent pilot passes gives
@@ -542,7 +545,16 @@ def _ladder_det(pilot, fam, tol, rows, cols, w, budget=float("inf")):
             # difference <= 0, timing noise) was climbed on any gain, however small, making
             # every later rung dearer (the sky's shadow nodes raised to 32, where the next rung
             # changed the image by 1e-14)
-            est[k] = (d, e, max(t_up - t_base, COST_FLOOR * t_base), r)
+            dt = t_up - t_base
+            if k in fam.prepare_only:
+                # rendered one rung above the base, so climbing builds the rung above *that*:
+                # the measured step's cost grown by the measured growth of ``prepare`` (the light
+                # cache ~ R^4: 64 -> 96 -> 128 took 1.1, 5.4, 18 s on nebula-shell; priced at the
+                # step below, the ascent climbed to 128 for 3e-4 and spent 18 of its 25 s there)
+                p_base, p_up = (pilot.prepare(fam.make(
+                    {q: lad[q][x[q]] for q in lad})[0])[1] for x in (levels, up))
+                dt *= max(p_up / max(p_base, 1e-9), 1.0)
+            est[k] = (d, e, max(dt, COST_FLOOR * t_base), r)
         total = sum(e[1] for e in est.values())
         if len(est) < len(lad):  # a one-rung ladder: its error is unknown
             return None, total, float("inf")

@@ -310,6 +310,36 @@ def test_a_prepare_only_setting_is_rendered_at_the_rung_the_pilot_built():
         assert max(p0.b_built) == st0["b"] + 1 and max(p1.b_built) == st1["b"]
 
 
+class _DearPreparePilot(_FakePilot):
+    """As _FakePilot, but "b" changes only ``prepare``, whose cost grows 8x per rung (a light
+    cache ~ R^4 on rungs of 1.5x), and a rung of "a" costs 2 s per image."""
+
+    def pixels(self, integ, spp, rows, cols, focus_spp=None):
+        out = super().pixels(integ, spp, rows, cols, focus_spp)
+        self.last_full_s = 1.0 + 2.0 * integ["a"]
+        return out
+
+    def prepare(self, integ):
+        return None, 0.01 * 8.0 ** integ["b"]
+
+
+def test_a_prepare_only_climb_is_priced_at_the_build_it_causes():
+    # b is rendered one rung above its base, so climbing it builds the rung above that: priced
+    # at the measured step (the rung below), b looked 8x cheaper than it is, and the ascent
+    # rendered b = 3 (5.1 s of prepare) where b = 2 meets the target at 0.64 s (nebula-shell at
+    # 1e-3: the 128^3 cache, 18 of the pilot's 25 s)
+    c = {"a": 0.32, "b": 0.32}
+    fam = _fake_family({"a": 8, "b": 8})
+    fam.prepare_only = ("b",)
+    st, err, secs = auto._ladder_det(_DearPreparePilot(c), fam, 0.1, [0], [0], np.ones(1))
+    assert err <= auto.SAFETY * 0.1
+    assert sum(c[k] * 4.0 ** -st[k] for k in c) <= auto.SAFETY * 0.1  # the true error
+    # the cheapest rendered settings meeting the target (brute force over both ladders)
+    best = min((1.0 + 2.0 * a + 0.01 * 8.0**b, a, b) for a in range(8) for b in range(8)
+               if sum(c[k] * 4.0 ** -x for k, x in (("a", a), ("b", b))) <= auto.SAFETY * 0.1)
+    assert (st["a"], st["b"]) == best[1:] and secs == pytest.approx(best[0])
+
+
 def test_a_ladder_at_its_top_is_never_climbed():
     # "a" tops out with error left; "b" changes nothing (zero gain, a tie with the top ladder):
     # the ascent climbs b to its top and then refuses, instead of stepping past a's last rung

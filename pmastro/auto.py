@@ -521,13 +521,20 @@ def _ladder_det(pilot, fam, tol, rows, cols, w, budget=float("inf")):
     levels = dict.fromkeys(lad, 0)
     last = dict.fromkeys(lad)  # per ladder: its last difference and convergence ratio
     last_r = dict.fromkeys(lad, 0.5)
+    growth = {}  # per ladder: t_up / t_base of its last measured rung
     while True:
         base, t_base = run(levels)
         if t_base > budget:
             return None, float("inf"), float("inf")
         est = {}
         for k, v in lad.items():
-            if levels[k] + 1 >= len(v):
+            # a rung predicted (at its ladder's last growth) to cost more than the budget is not
+            # run: it could not be chosen, and the base's error from this ladder is then its
+            # last difference extrapolated, as at a ladder's top (nebula-shell, all orders:
+            # the photon-beam pilot ran 131k photons, 7 s, only to find them over the 8 s
+            # radiosity had been predicted)
+            over = t_base * growth.get(k, 0.0) > budget
+            if levels[k] + 1 >= len(v) or over:
                 # a ladder's top: its error extrapolated from the last difference, d r / (1 - r)
                 if last[k] is not None:
                     est[k] = (0.0, last[k] * last_r[k] / (1.0 - last_r[k]), float("inf"),
@@ -536,6 +543,7 @@ def _ladder_det(pilot, fam, tol, rows, cols, w, budget=float("inf")):
             up = dict(levels)
             up[k] += 1
             img, t_up = run(up)
+            growth[k] = t_up / max(t_base, 1e-12)
             d = _rel_l2(base, img, w)
             r = float(np.clip(_rung_ratio(scale[k], levels[k], d, last[k]), 0.25, 0.75))
             # a prepare-only setting is rendered at the rung above (built already, same cost
@@ -572,9 +580,11 @@ def _ladder_det(pilot, fam, tol, rows, cols, w, budget=float("inf")):
                                                   for q, e in est.items()) + f" -> {k}")
         last[k], last_r[k] = est[k][0], est[k][3]
         levels[k] += 1
-    for k in fam.prepare_only:  # the rung above, already built by the pilot
-        if levels[k] + 1 < len(lad[k]):
-            levels[k] += 1
+    for k in fam.prepare_only:  # the rung above, if the pilot built it (not over the budget)
+        up = dict(levels)
+        up[k] += 1
+        if tuple(up[q] for q in lad) in cache:
+            levels = up
     chosen = {k: v[levels[k]] for k, v in lad.items()}
     return chosen, total, run(levels)[1]
 

@@ -340,6 +340,27 @@ def test_a_prepare_only_climb_is_priced_at_the_build_it_causes():
     assert (st["a"], st["b"]) == best[1:] and secs == pytest.approx(best[0])
 
 
+class _DoublingPilot(_FakePilot):
+    """As _FakePilot, but each rung of "a" doubles the time; records the rungs run."""
+
+    def pixels(self, integ, spp, rows, cols, focus_spp=None):
+        out = super().pixels(integ, spp, rows, cols, focus_spp)
+        self.last_full_s = 2.0 ** integ["a"]
+        self.ran = getattr(self, "ran", []) + [integ["a"]]
+        return out
+
+
+def test_a_rung_predicted_over_the_budget_is_not_run():
+    # the budget is 5 s (another method's prediction): after 1, 2, 4 s the next rung is
+    # predicted at 8 s from the ladder's growth, so it is not run (a photon-beam pilot ran
+    # 131k photons, 7 s, only to find them over the budget); the family is refused
+    pilot = _DoublingPilot({"a": 1.0})
+    st, err, secs = auto._ladder_det(pilot, _fake_family({"a": 6}), 1e-3, [0], [0], np.ones(1),
+                                     budget=5.0)
+    assert st is None and math.isinf(secs)
+    assert max(pilot.ran) == 2, pilot.ran
+
+
 def test_a_ladder_at_its_top_is_never_climbed():
     # "a" tops out with error left; "b" changes nothing (zero gain, a tie with the top ladder):
     # the ascent climbs b to its top and then refuses, instead of stepping past a's last rung

@@ -25,7 +25,10 @@ The rule, in four steps (each measured in ``benchmarks/RESULTS_report.md``):
    not constant, n = 4, 6, 8, 12, ... rays per side); stop when
    sum_k d_k / (1 - r_k) <= ``safety x tolerance`` (``SAFETY`` = 0.5),
    else raise the setting with the largest error removed per predicted full-render second
-   (prepare included: a finer light cache costs its whole volume once, whatever the pixels).
+   (prepare included: a finer light cache costs its whole volume once, whatever the pixels),
+   among the per-pixel settings whose own error passes the target, if any (and the
+   prepare-only ones): those must be raised anyway, and raising another per-pixel setting
+   first makes them dearer, their costs multiplying.
    A setting that changes only ``prepare`` and not the cost of a pixel (the light cache) is
    rendered at the rung above the ascent's base, which the pilot has built already to measure
    d: its error is counted as that rung's, d r / (1 - r), so the pilot stops one build sooner
@@ -573,7 +576,15 @@ def _ladder_det(pilot, fam, tol, rows, cols, w, budget=float("inf")):
         # the rung that removes the most predicted error per predicted full-render second
         # (a ladder at its top cannot be climbed: on a tie at zero gain it was picked and ran off
         # its end)
-        k = max((q for q in est if not math.isinf(est[q][2])), key=lambda q: est[q][1] / est[q][2])
+        can = [q for q in est if not math.isinf(est[q][2])]
+        # a per-pixel ladder whose own error passes the target must be climbed whatever the
+        # others do, and an optional per-pixel climb first makes it dearer (their costs
+        # multiply, e.g. nodes x sub-pixel rays: the sky at 1e-2 went to 64 nodes before 4 rays
+        # per pixel, where 16 nodes met it): while one exists, the other per-pixel ladders
+        # wait. A prepare-only climb costs the same whenever it is made, so it stays a choice
+        must = [q for q in can if est[q][1] > target and q not in fam.prepare_only]
+        pick = must + [q for q in can if q in fam.prepare_only] if must else can
+        k = max(pick, key=lambda q: est[q][1] / est[q][2])
         if TRACE:
             print(f"auto: {fam.name} {dict((q, lad[q][levels[q]]) for q in lad)} "
                   f"{t_base:.3g} s; " + ", ".join(f"{q}: {e[1]:.2g} (+{e[2]:.2g} s)"

@@ -361,6 +361,29 @@ def test_a_rung_predicted_over_the_budget_is_not_run():
     assert max(pilot.ran) == 2, pilot.ran
 
 
+class _MultiplyingPilot(_FakePilot):
+    """As _FakePilot, but the time is 1.5^a x 4^s: two per-pixel settings whose costs multiply
+    (camera nodes x sub-pixel rays)."""
+
+    def pixels(self, integ, spp, rows, cols, focus_spp=None):
+        out = super().pixels(integ, spp, rows, cols, focus_spp)
+        self.last_full_s = 1.5 ** integ["a"] * 4.0 ** integ["s"]
+        return out
+
+
+def test_a_necessary_per_pixel_climb_comes_before_an_optional_one():
+    # at tolerance 1e-2 (target 5e-3) s's error alone (estimated 8e-3) passes the target, a's
+    # (2e-3) does not. By error removed per second a came first (2e-3 / 0.5 s against
+    # 8e-3 / 3 s), and s's climb, needed anyway, then cost 1.5x more: (1, 1) at 6 s where
+    # (0, 1) meets the target at 4 s (the sky at 1e-2: 64 nodes before 4 rays per pixel)
+    c = {"a": 0.00133, "s": 0.0053}
+    st, err, secs = auto._ladder_det(_MultiplyingPilot(c), _fake_family({"a": 8, "s": 8}),
+                                     1e-2, [0], [0], np.ones(1))
+    assert err <= auto.SAFETY * 1e-2
+    assert sum(c[k] * 4.0 ** -st[k] for k in c) <= auto.SAFETY * 1e-2  # the true error
+    assert (st["a"], st["s"]) == (0, 1) and secs == pytest.approx(4.0)
+
+
 def test_a_ladder_at_its_top_is_never_climbed():
     # "a" tops out with error left; "b" changes nothing (zero gain, a tie with the top ladder):
     # the ascent climbs b to its top and then refuses, instead of stepping past a's last rung

@@ -254,9 +254,120 @@ class PathTracer(AbstractIntegrator):
 
 
 class SingleScatteringMC(PathTracer):
-    """Monte Carlo single scattering: the path tracer with one scattering vertex."""
+    """Monte Carlo single scattering with a forced collision: each camera sample takes one
+    distance ``t`` inside the ray's medium segment ``[t0, t1]`` (every sample scatters, however
+    thin the medium), from a one-sample mixture, balance heuristic (Veach 1997, ch. 9), of
+
+    - a truncated exponential at the majorant ``m`` of the segment's first majorant piece,
+      ``p(t) = m exp(-m (t - t0)) / (1 - exp(-m (t1 - t0)))`` (uniform where m L -> 0): samples
+      where the transmittance of a thick medium still is;
+    - equiangular sampling about the scene's first point light, ``p(t) = b / ((theta1 -
+      theta0) (b^2 + (t - tc)^2))`` (Kulla & Fajardo 2012, "Importance sampling techniques for
+      path tracing in participating media", EGSR): the 1/r^2 of rays passing near a star,
+
+    and estimates ``T(t0, t) (sigma_s(x) sum_l p L_l T_l + emission(x)) / p_mix(t)``, the
+    camera and shadow transmittances by ratio tracking (unbiased), plus the transmitted
+    environment and the directly lit surface (a ratio-tracked transmittance to the segment's
+    end). Unbiased for single scattering (the path tracer's ``max_bounces = 1``), with a
+    relative error independent of the optical depth as it goes to 0: at tau = 1e-8 the path
+    tracer scatters once in 1e8 samples and returned 0. Where the medium has closed-form
+    optical depth, transmittances are exact instead of tracked.
+    """
 
     def __init__(self, *, max_events: int = 4096, shadow_max_events: int = 1024):
         super().__init__(1, rr_depth=10**6, max_events=max_events,
                          shadow_max_events=shadow_max_events)
+
+    def check(self, scene):
+        if scene.medium is None:
+            raise TypeError("SingleScatteringMC needs a medium in the scene.")
+
+    def _transmittance(self, scene, x, d, t, seed, max_events):
+        """T from x to x + t d: exact where the medium has closed-form optical depth (ratio
+        tracking under a tight majorant is a 0-or-1 estimate: 1.8x the error of the path
+        tracer on the homogeneous cube), else ratio tracking."""
+        medium = scene.medium
+        if medium.has_exact_optical_depth:
+            a, b = medium.segment(x, d, jnp.minimum(t, _BIG))
+            return jnp.exp(-scene.spectrum(medium.optical_depth(x, d, a, b)))
+        s = track(medium, x, d, jnp.minimum(t, _BIG), None, mode="ratio",
+                  max_events=max_events, loop="while", seed=seed)
+        return scene.spectrum(s.w)
+
+    def _shadow(self, scene, x, wi, dist, seed):
+        T = self._transmittance(scene, x, wi, dist, seed, self.shadow_max_events)
+        if scene.surface is not None:
+            T = jnp.where(surface_visible(scene, x, wi, dist), T, 0.0)
+        return T
+
+    def radiance(self, scene, origin, direction, key, prepared):
+        from ..lights import PointLight
+
+        dtype = origin.dtype
+        medium = scene.medium
+        seed = seed_from_key(key)
+        t_surf = surface_distance(scene, origin, direction)
+        t0, t1 = medium.segment(origin, direction, jnp.minimum(t_surf, _BIG))
+        length = jnp.maximum(t1 - t0, 0.0)
+        inside = length > 0
+        len_safe = jnp.where(inside, length, 1.0)
+        u_pick, u_t = uniform(seed, 0, dtype), uniform(seed, 1, dtype)
+        # truncated exponential at the first piece's majorant
+        maj, _, _ = medium.majorant_at(origin, direction, t0, t1)
+        m = jax.lax.stop_gradient(jnp.max(scene.spectrum(maj)))
+        ml = m * length
+        expo = ml > 1e-6  # below, uniform (the truncated exponential's limit, to 1e-6)
+        m_safe = jnp.where(expo, m, 1.0)
+        a = -jnp.expm1(-jnp.where(expo, ml, 1.0))  # 1 - exp(-m L)
+
+        def p_exp(t):
+            return jnp.where(expo, m_safe * jnp.exp(-m_safe * (t - t0)) / a, 1.0 / len_safe)
+
+        def draw_exp(u):
+            return t0 + jnp.where(expo, -jnp.log1p(-u * a) / m_safe, u * length)
+
+        points = [li for li in scene.lights if isinstance(li, PointLight)]
+        if points:
+            c = points[0].position.astype(dtype)
+            tc = jnp.dot(c - origin, direction)
+            perp = origin + tc * direction - c
+            b = jnp.sqrt(jnp.maximum(jnp.dot(perp, perp), jnp.finfo(dtype).tiny))
+            th0 = jnp.arctan((t0 - tc) / b)
+            th1 = jnp.arctan((jnp.minimum(t1, _BIG) - tc) / b)
+            dth = jnp.where(th1 > th0, th1 - th0, 1.0)
+
+            def p_eq(t):
+                return b / (dth * (b * b + (t - tc) ** 2))
+
+            t_eq = tc + b * jnp.tan(th0 + u_t * (th1 - th0))
+            t = jnp.where(u_pick < 0.5, t_eq, draw_exp(u_t))
+            t = jnp.clip(t, t0, jnp.maximum(t1, t0))
+            pdf = 0.5 * (p_eq(t) + p_exp(t))
+        else:
+            t = draw_exp(u_t)
+            pdf = p_exp(t)
+        x = origin + t * direction
+        T = self._transmittance(scene, origin, direction, t, _pcg(seed ^ jnp.uint32(0x68E31DA4)),
+                                self.max_events)
+        src = jnp.zeros((scene.n_wavelengths,), dtype)
+        if medium.scatters and scene.delta_lights:
+            ss = scene.spectrum(medium.sigma_s(x))
+            src = src + self._nee_medium(scene, x, direction, ss, _pcg(seed ^ jnp.uint32(7)))
+        if medium.emits:
+            src = src + scene.spectrum(medium.emission(x))
+        ok = inside & (pdf > 0) & jnp.isfinite(pdf)
+        L = jnp.where(ok, T * src / jnp.where(ok, pdf, 1.0), 0.0)
+        if scene.environment is not None or scene.surface is not None:
+            T_end = jnp.where(inside, self._transmittance(
+                scene, origin, direction, t1, _pcg(seed ^ jnp.uint32(0xB5297A4D)),
+                self.max_events), 1.0)
+            hit = jnp.isfinite(t_surf)
+            if scene.environment is not None:
+                L = L + jnp.where(hit, 0.0, T_end * scene.spectrum(scene.environment.radiance))
+            if scene.surface is not None and scene.delta_lights:
+                xh = origin + jnp.where(hit, t_surf, 0.0) * direction
+                Ls = self._nee_surface(scene, xh, T_end, _pcg(seed ^ jnp.uint32(0x1B873593)),
+                                       origin)
+                L = L + jnp.where(hit, Ls, 0.0)
+        return L
 

@@ -258,9 +258,14 @@ class SingleScatteringMC(PathTracer):
     distance ``t`` inside the ray's medium segment ``[t0, t1]`` (every sample scatters, however
     thin the medium), from a one-sample mixture, balance heuristic (Veach 1997, ch. 9), of
 
-    - a truncated exponential at the majorant ``m`` of the segment's first majorant piece,
-      ``p(t) = m exp(-m (t - t0)) / (1 - exp(-m (t1 - t0)))`` (uniform where m L -> 0): samples
-      where the transmittance of a thick medium still is;
+    - a free flight in a coarse copy of the medium: ``sigma_t`` (max over wavelengths) at the
+      midpoints of ``profile_cells`` equal cells of the segment, floored at ``defensive`` x
+      their mean so that a feature between the midpoints of an empty-looking cell keeps a
+      positive density (unbiased), ``p(t) ~ sigma_hat(t) exp(-tau_hat(t))`` normalised over
+      the segment (``1 - exp(-tau_hat)`` by expm1): samples where the medium is and its
+      transmittance still is (exact free flights in a homogeneous medium; at the first majorant
+      piece's rate instead, nebula-shell had 4x the path tracer's error: the samples fell in
+      the empty margin);
     - equiangular sampling about the scene's first point light, ``p(t) = b / ((theta1 -
       theta0) (b^2 + (t - tc)^2))`` (Kulla & Fajardo 2012, "Importance sampling techniques for
       path tracing in participating media", EGSR): the 1/r^2 of rays passing near a star,
@@ -274,9 +279,25 @@ class SingleScatteringMC(PathTracer):
     optical depth, transmittances are exact instead of tracked.
     """
 
-    def __init__(self, *, max_events: int = 4096, shadow_max_events: int = 1024):
+    profile_cells: int = eqx.field(static=True)
+    defensive: float = eqx.field(static=True)
+
+    def __init__(self, *, max_events: int = 4096, shadow_max_events: int = 1024,
+                 profile_cells: int = 32, defensive: float = 0.1):
         super().__init__(1, rr_depth=10**6, max_events=max_events,
                          shadow_max_events=shadow_max_events)
+        if isinstance(profile_cells, bool) or not isinstance(profile_cells, (int, np.integer)) \
+                or profile_cells < 1:
+            raise ValueError(f"SingleScatteringMC.profile_cells={profile_cells!r} must be an "
+                             "integer >= 1.")
+        if isinstance(defensive, bool) or not isinstance(defensive, (int, float)) or not (
+                0.0 < defensive <= 1.0):
+            raise ValueError(f"SingleScatteringMC.defensive={defensive!r} must be a number in "
+                             "(0, 1]: the floor of the coarse profile, as a share of its mean, "
+                             "that keeps the estimator unbiased where the profile misses the "
+                             "medium.")
+        self.profile_cells = int(profile_cells)
+        self.defensive = float(defensive)
 
     def check(self, scene):
         if scene.medium is None:
@@ -312,25 +333,36 @@ class SingleScatteringMC(PathTracer):
         inside = length > 0
         len_safe = jnp.where(inside, length, 1.0)
         u_pick, u_t = uniform(seed, 0, dtype), uniform(seed, 1, dtype)
-        # truncated exponential at the first piece's majorant
-        maj, _, _ = medium.majorant_at(origin, direction, t0, t1)
-        m = jax.lax.stop_gradient(jnp.max(scene.spectrum(maj)))
-        ml = m * length
-        expo = ml > 1e-6  # below, uniform (the truncated exponential's limit, to 1e-6)
-        m_safe = jnp.where(expo, m, 1.0)
-        a = -jnp.expm1(-jnp.where(expo, ml, 1.0))  # 1 - exp(-m L)
+        # free flight in a coarse copy of the medium: sigma_t (max over wavelengths) at the
+        # midpoints of K equal cells, floored at ``defensive`` x their mean (a feature between
+        # the midpoints of an empty-looking cell keeps a positive density: unbiased), p ~
+        # sigma_hat T_hat
+        K = self.profile_cells
+        h = len_safe / K
+        mids = t0 + (jnp.arange(K, dtype=dtype) + 0.5) * h
+        sig = jax.lax.stop_gradient(jax.vmap(
+            lambda tt: jnp.max(scene.spectrum(medium.sigma_t(origin + tt * direction))))(mids))
+        sig = jnp.maximum(sig, self.defensive * jnp.mean(sig))
+        c = jnp.concatenate([jnp.zeros((1,), dtype), jnp.cumsum(sig * h)])
+        has = c[-1] > 0
+        a = -jnp.expm1(-jnp.where(has, c[-1], 1.0))  # 1 - exp(-tau_hat), exact as tau -> 0
 
-        def p_exp(t):
-            return jnp.where(expo, m_safe * jnp.exp(-m_safe * (t - t0)) / a, 1.0 / len_safe)
+        def p_flight(t):
+            k = jnp.clip(jnp.floor((t - t0) / h), 0, K - 1).astype(jnp.int32)
+            pp = sig[k] * jnp.exp(-(c[k] + sig[k] * (t - t0 - k * h))) / a
+            return jnp.where(has, pp, 1.0 / len_safe)  # nothing seen: uniform
 
-        def draw_exp(u):
-            return t0 + jnp.where(expo, -jnp.log1p(-u * a) / m_safe, u * length)
+        def draw_flight(u):
+            tau = -jnp.log1p(-u * a)
+            k = jnp.clip(jnp.searchsorted(c, tau, side="right") - 1, 0, K - 1)
+            t = t0 + k * h + (tau - c[k]) / jnp.where(sig[k] > 0, sig[k], 1.0)
+            return jnp.where(has, jnp.clip(t, t0, t1), t0 + u * length)
 
         points = [li for li in scene.lights if isinstance(li, PointLight)]
         if points:
-            c = points[0].position.astype(dtype)
-            tc = jnp.dot(c - origin, direction)
-            perp = origin + tc * direction - c
+            star = points[0].position.astype(dtype)
+            tc = jnp.dot(star - origin, direction)
+            perp = origin + tc * direction - star
             b = jnp.sqrt(jnp.maximum(jnp.dot(perp, perp), jnp.finfo(dtype).tiny))
             th0 = jnp.arctan((t0 - tc) / b)
             th1 = jnp.arctan((jnp.minimum(t1, _BIG) - tc) / b)
@@ -340,12 +372,12 @@ class SingleScatteringMC(PathTracer):
                 return b / (dth * (b * b + (t - tc) ** 2))
 
             t_eq = tc + b * jnp.tan(th0 + u_t * (th1 - th0))
-            t = jnp.where(u_pick < 0.5, t_eq, draw_exp(u_t))
+            t = jnp.where(u_pick < 0.5, t_eq, draw_flight(u_t))
             t = jnp.clip(t, t0, jnp.maximum(t1, t0))
-            pdf = 0.5 * (p_eq(t) + p_exp(t))
+            pdf = 0.5 * (p_eq(t) + p_flight(t))
         else:
-            t = draw_exp(u_t)
-            pdf = p_exp(t)
+            t = draw_flight(u_t)
+            pdf = p_flight(t)
         x = origin + t * direction
         T = self._transmittance(scene, origin, direction, t, _pcg(seed ^ jnp.uint32(0x68E31DA4)),
                                 self.max_events)

@@ -23,17 +23,17 @@ O = np.array([0.05, 0.02, 4.0])
 D = np.array([0.01, -0.02, -1.0]) / np.linalg.norm([0.01, -0.02, -1.0])
 
 
-def _samples(scene, integ, n, seed=1):
+def _samples(scene, integ, n, seed=1, d=D):
     dt = jnp.float64 if X64 else jnp.float32
-    o, d = jnp.asarray(O, dt), jnp.asarray(D, dt)
+    o, d = jnp.asarray(O, dt), jnp.asarray(d, dt)
     f = jax.jit(jax.vmap(lambda k: integ.radiance(scene, o, d, k, None)))
     return np.asarray(f(jax.random.split(jax.random.key(seed), n)), np.float64)[:, 0]
 
 
-def _deterministic(scene, n=4096, **kw):
+def _deterministic(scene, n=4096, d=D, **kw):
     dt = jnp.float64 if X64 else jnp.float32
     integ = SingleScattering(n, **kw)
-    return float(integ.radiance(scene, jnp.asarray(O, dt), jnp.asarray(D, dt), None,
+    return float(integ.radiance(scene, jnp.asarray(O, dt), jnp.asarray(d, dt), None,
                                 integ.prepare(scene))[0])
 
 
@@ -47,8 +47,8 @@ def _homog(sigma_t, light):
 @pytest.mark.parametrize("light", ["point-centre", "point-near-face", "directional"])
 def test_unbiased_on_one_ray_from_thin_to_thick(sigma_t, light):
     # the deterministic reference (4096 nodes, exact optical depths) agrees with an independent
-    # 800k-point numpy quadrature to 7 digits on these rays (measured); 20000 samples, |z| < 5
-    # (two-sided, 6e-7 per case)
+    # 800k-point numpy quadrature to 7 digits on the point-light rays (measured); 20000
+    # samples, |z| < 5 (two-sided, 6e-7 per case)
     li = {"point-centre": PointLight([0, 0, 0.0], 10.0),
           "point-near-face": PointLight([0, 0, 0.9], 10.0),
           "directional": DirectionalLight([0.3, 0.5, 0.8], 1.0)}[light]
@@ -73,14 +73,17 @@ def test_the_path_tracer_returns_zero_where_the_forced_collision_does_not():
 
 
 @pytest.mark.skipif(not X64, reason="z-test at 5 sigma: float64")
-def test_unbiased_in_a_grid_with_an_empty_cavity():
+@pytest.mark.parametrize("d", [D, np.array([0.3, -0.2, -4.0]) / np.linalg.norm([0.3, -0.2, -4.0])])
+def test_unbiased_in_a_grid_with_an_empty_cavity(d):
     # nebula-shell (64^3, empty inside, the star at the centre): ratio-tracked camera and
-    # shadow transmittances against the deterministic estimator with a fine shadow march
+    # shadow transmittances against the deterministic estimator with a fine shadow march; on
+    # the second ray (through both walls, off the star) a name clash between the star's
+    # position and the profile's cumulative optical depth had given 0.19 of the value
     dens = np.load(ROOT / "models/nebulae/shell_density.npy")
     scene = Scene(media.Grid(dens, BOX, sigma_t=8.0, albedo=0.8,
                              phase=phase.HenyeyGreenstein(0.6)), PointLight([0, 0, 0.0], 10.0))
-    ref = _deterministic(scene, 2048, light_cache=None, shadow=RayMarching(1024))
-    v = _samples(scene, SingleScatteringMC(), 40000)
+    ref = _deterministic(scene, 2048, d=d, light_cache=None, shadow=RayMarching(1024))
+    v = _samples(scene, SingleScatteringMC(), 40000, d=d)
     se = v.std(ddof=1) / np.sqrt(v.size)
     assert abs(v.mean() - ref) < 5 * se, (v.mean(), ref, se)
     assert se < 0.05 * ref

@@ -34,8 +34,10 @@ The rule, in four steps (each measured in ``benchmarks/RESULTS_report.md``):
    d: its error is counted as that rung's, d r / (1 - r), so the pilot stops one build sooner
    (measured on nebula-shell at 0.1: the 32^3 cache was built only to be thrown away); and
    climbing it builds the rung above that one, so the climb is priced at the measured step
-   times the measured growth of ``prepare`` (nebula-shell: auto at 1e-2 in 0.21 s instead of
-   0.53 s, at 1e-3 in 14 s instead of 27 s, the 128^3 cache no longer built).
+   times the measured growth of ``prepare`` (the light cache ~ R^4; measured on nebula-shell
+   before the rule below: auto at 1e-2 in 0.21 s instead of 0.53 s, at 1e-3 in 14 s instead
+   of 27 s; the ascent's path depends on timed costs, so these move from run to run:
+   benchmarks/RESULTS_report.md).
    (Setting each knob alone from a cheap start fails: errors of different settings cancel,
    e.g. footprint against quadrature error near a point light.) Monte Carlo methods: the
    per-pixel variance from independent pilot passes gives

@@ -12,6 +12,7 @@ import numpy as np
 
 from .._rng import _pcg, seed_from_key, uniform
 from ..geometry import direction_from_cos
+from ..lights import PointLight
 from ..transmittance._tracking import track
 from ._base import AbstractIntegrator, ray_offset, surface_distance, surface_visible
 
@@ -322,8 +323,6 @@ class SingleScatteringMC(PathTracer):
         return T
 
     def radiance(self, scene, origin, direction, key, prepared):
-        from ..lights import PointLight
-
         dtype = origin.dtype
         medium = scene.medium
         seed = seed_from_key(key)

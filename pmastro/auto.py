@@ -35,9 +35,9 @@ The rule, in four steps (each measured in ``benchmarks/RESULTS_report.md``):
    (measured on nebula-shell at 0.1: the 32^3 cache was built only to be thrown away); and
    climbing it builds the rung above that one, so the climb is priced at the measured step
    times the measured growth of ``prepare`` (the light cache ~ R^4; measured on nebula-shell
-   before the rule below: auto at 1e-2 in 0.21 s instead of 0.53 s, at 1e-3 in 14 s instead
-   of 27 s; the ascent's path depends on timed costs, so these move from run to run:
-   benchmarks/RESULTS_report.md).
+   before the rule below with benchmarks/scripts/auto_trace.py: auto at 1e-2 in 0.21 s instead
+   of 0.53 s, at 1e-3 in 14 s instead of 27 s; the ascent's path depends on timed costs, so
+   these move from run to run: benchmarks/RESULTS_report.md).
    (Setting each knob alone from a cheap start fails: errors of different settings cancel,
    e.g. footprint against quadrature error near a point light.) Monte Carlo methods: the
    per-pixel variance from independent pilot passes gives
@@ -512,6 +512,7 @@ def _ladder_det(pilot, fam, tol, rows, cols, w, budget=float("inf")):
     lad = fam.dims
     scale = {k: _scale(k, v) for k, v in lad.items()}
     cache = {}
+    prep_s = {}  # per rung: its prepare seconds
 
     def run(levels):
         """(pilot image, predicted full-render seconds: prepare + every pixel)."""
@@ -520,7 +521,8 @@ def _ladder_det(pilot, fam, tol, rows, cols, w, budget=float("inf")):
             st = {k: v[levels[k]] for k, v in lad.items()}
             integ, spp = fam.make(st)
             img, _ = pilot.pixels(integ, spp, rows, cols, focus_spp=st.get("focus_spp"))
-            cache[key] = (img, pilot.prepare(integ)[1] + pilot.last_full_s)
+            prep_s[key] = pilot.prepare(integ)[1]
+            cache[key] = (img, prep_s[key] + pilot.last_full_s)
         return cache[key]
 
     levels = dict.fromkeys(lad, 0)
@@ -562,10 +564,10 @@ def _ladder_det(pilot, fam, tol, rows, cols, w, budget=float("inf")):
             if k in fam.prepare_only:
                 # rendered one rung above the base, so climbing builds the rung above *that*:
                 # the measured step's cost grown by the measured growth of ``prepare`` (the light
-                # cache ~ R^4: 64 -> 96 -> 128 took 1.1, 5.4, 18 s on nebula-shell; priced at the
+                # cache ~ R^4: 64 -> 96 -> 128 took 1.1, 5.4, 18 s on nebula-shell,
+                # benchmarks/scripts/light_cache_cost.py; priced at the
                 # step below, the ascent climbed to 128 for 3e-4 and spent 18 of its 25 s there)
-                p_base, p_up = (pilot.prepare(fam.make(
-                    {q: lad[q][x[q]] for q in lad})[0])[1] for x in (levels, up))
+                p_base, p_up = (prep_s[tuple(x[q] for q in lad)] for x in (levels, up))
                 dt *= max(p_up / max(p_base, 1e-9), 1.0)
             est[k] = (d, e, max(dt, COST_FLOOR * t_base), r)
         total = sum(e[1] for e in est.values())

@@ -74,3 +74,17 @@ def ray_offset(x, ref=None):
     if ref is not None:
         scale = jnp.maximum(scale, jnp.max(jnp.abs(ref)))
     return RAY_OFFSET_ULPS * jnp.finfo(x.dtype).eps * (1.0 + scale)
+
+
+def equiangular_frame(origin, direction, position, t0, t1):
+    """Equiangular parametrisation of the ray ``origin + t direction`` about a point
+    ``position`` (Kulla & Fajardo 2012): ``(tc, b, theta0, theta1)`` with ``tc`` the distance of
+    closest approach, ``b`` its distance from the point and ``t = tc + b tan(theta)`` mapping
+    ``[theta0, theta1]`` onto ``[t0, t1]``; the density uniform in theta is
+    ``b / ((theta1 - theta0) (b^2 + (t - tc)^2))``."""
+    import jax.numpy as jnp
+
+    tc = jnp.dot(position - origin, direction)
+    perp = origin + tc * direction - position
+    b = jnp.sqrt(jnp.maximum(jnp.dot(perp, perp), 1e-24))
+    return tc, b, jnp.arctan((t0 - tc) / b), jnp.arctan((t1 - tc) / b)

@@ -10,7 +10,7 @@ import numpy as np
 from ..lights import PointLight
 from ..media._grid import trilinear_corners
 from ..transmittance import AbstractDeterministicEstimator, RayMarching
-from ._base import AbstractIntegrator, surface_distance, surface_visible
+from ._base import AbstractIntegrator, equiangular_frame, surface_distance, surface_visible
 
 _BIG = 1e30
 
@@ -363,11 +363,7 @@ class SingleScattering(AbstractIntegrator):
             ts = jnp.interp(k, F, edges)
             return ts, jnp.diff(bounds)
         light = next(li for li in scene.lights if isinstance(li, PointLight))
-        tc = jnp.dot(light.position - origin, direction)
-        perp = origin + tc * direction - light.position
-        b = jnp.sqrt(jnp.maximum(jnp.dot(perp, perp), 1e-24))
-        p0 = jnp.arctan((t0 - tc) / b)
-        p1 = jnp.arctan((t1 - tc) / b)
+        tc, b, p0, p1 = equiangular_frame(origin, direction, light.position, t0, t1)
         phi = p0 + k * (p1 - p0)
         ts = tc + b * jnp.tan(phi)
         w = (p1 - p0) / n * (b * b + (ts - tc) ** 2) / b

@@ -14,7 +14,13 @@ from .._rng import _pcg, seed_from_key, uniform
 from ..geometry import direction_from_cos
 from ..lights import PointLight
 from ..transmittance._tracking import track
-from ._base import AbstractIntegrator, ray_offset, surface_distance, surface_visible
+from ._base import (
+    AbstractIntegrator,
+    equiangular_frame,
+    ray_offset,
+    surface_distance,
+    surface_visible,
+)
 
 _BIG = 1e30
 
@@ -264,9 +270,9 @@ class SingleScatteringMC(PathTracer):
       their mean so that a feature between the midpoints of an empty-looking cell keeps a
       positive density (unbiased), ``p(t) ~ sigma_hat(t) exp(-tau_hat(t))`` normalised over
       the segment (``1 - exp(-tau_hat)`` by expm1): samples where the medium is and its
-      transmittance still is (exact free flights in a homogeneous medium; at the first majorant
-      piece's rate instead, nebula-shell had 4x the path tracer's error: the samples fell in
-      the empty margin);
+      transmittance still is (exact free flights in a homogeneous medium; a draft at the first
+      majorant piece's rate instead had 4x the path tracer's error on nebula-shell, the
+      samples falling in the empty margin);
     - equiangular sampling about the scene's first point light, ``p(t) = b / ((theta1 -
       theta0) (b^2 + (t - tc)^2))`` (Kulla & Fajardo 2012, "Importance sampling techniques for
       path tracing in participating media", EGSR): the 1/r^2 of rays passing near a star,
@@ -306,8 +312,8 @@ class SingleScatteringMC(PathTracer):
 
     def _transmittance(self, scene, x, d, t, seed, max_events):
         """T from x to x + t d: exact where the medium has closed-form optical depth (ratio
-        tracking under a tight majorant is a 0-or-1 estimate: 1.8x the error of the path
-        tracer on the homogeneous cube), else ratio tracking."""
+        tracking under a tight majorant is a 0-or-1 estimate: a draft that tracked them had
+        1.8x the path tracer's error on the homogeneous cube), else ratio tracking."""
         medium = scene.medium
         if medium.has_exact_optical_depth:
             a, b = medium.segment(x, d, jnp.minimum(t, _BIG))
@@ -359,12 +365,9 @@ class SingleScatteringMC(PathTracer):
 
         points = [li for li in scene.lights if isinstance(li, PointLight)]
         if points:
-            star = points[0].position.astype(dtype)
-            tc = jnp.dot(star - origin, direction)
-            perp = origin + tc * direction - star
-            b = jnp.sqrt(jnp.maximum(jnp.dot(perp, perp), jnp.finfo(dtype).tiny))
-            th0 = jnp.arctan((t0 - tc) / b)
-            th1 = jnp.arctan((jnp.minimum(t1, _BIG) - tc) / b)
+            tc, b, th0, th1 = equiangular_frame(origin, direction,
+                                                points[0].position.astype(dtype), t0,
+                                                jnp.minimum(t1, _BIG))
             dth = jnp.where(th1 > th0, th1 - th0, 1.0)
 
             def p_eq(t):

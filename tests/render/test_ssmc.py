@@ -47,7 +47,8 @@ def _homog(sigma_t, light):
 @pytest.mark.parametrize("light", ["point-centre", "point-near-face", "directional"])
 def test_unbiased_on_one_ray_from_thin_to_thick(sigma_t, light):
     # the deterministic reference (4096 nodes, exact optical depths) agrees with an independent
-    # 800k-point numpy quadrature to 7 digits on the point-light rays (measured); 20000
+    # 800k-point numpy quadrature to 7 digits on the point-light rays
+    # (benchmarks/scripts/ssmc_rays.py); 20000
     # samples, |z| < 5 (two-sided, 6e-7 per case)
     li = {"point-centre": PointLight([0, 0, 0.0], 10.0),
           "point-near-face": PointLight([0, 0, 0.9], 10.0),

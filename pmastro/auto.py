@@ -563,10 +563,11 @@ def _ladder_det(pilot, fam, tol, rows, cols, w, budget=float("inf")):
             dt = t_up - t_base
             if k in fam.prepare_only:
                 # rendered one rung above the base, so climbing builds the rung above *that*:
-                # the measured step's cost grown by the measured growth of ``prepare`` (the light
-                # cache ~ R^4: 64 -> 96 -> 128 took 1.0-1.1, 5.4, 18-23 s on nebula-shell,
-                # benchmarks/scripts/light_cache_cost.py; priced at the
-                # step below, the ascent climbed to 128 for 3e-4 and spent 18 of its 25 s there)
+                # the measured step's cost grown by the measured growth of ``prepare`` (a light
+                # cache marched corner by corner grows ~ R^4: 64 -> 96 -> 128 took 1.0-1.1,
+                # 5.4, 18-23 s on nebula-shell before a star's cache came from one bundle of
+                # rays, ~R^3, benchmarks/scripts/light_cache_cost.py; priced at the step below,
+                # the ascent had climbed to 128 for 3e-4 and spent 18 of its 25 s there)
                 p_base, p_up = (prep_s[tuple(x[q] for q in lad)] for x in (levels, up))
                 dt *= max(p_up / max(p_base, 1e-9), 1.0)
             est[k] = (d, e, max(dt, COST_FLOOR * t_base), r)

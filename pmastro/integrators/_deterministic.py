@@ -11,8 +11,10 @@ from ..lights import PointLight
 from ..media._grid import trilinear_corners
 from ..transmittance import AbstractDeterministicEstimator, RayMarching
 from ._base import AbstractIntegrator, equiangular_frame, surface_distance, surface_visible
+from ._lightcache import point_light_tau
 
 _BIG = 1e30
+CACHE_BUNDLE = True  # point lights' light cache from one bundle of rays (False: marches)
 
 
 def _check_n(owner, n):
@@ -164,7 +166,13 @@ class SingleScattering(AbstractIntegrator):
     ``light_cache=R``: shadow optical depth of each light precomputed once per render on the
     (R + 1)^3 corners of R^3 cells over the medium's bounds and interpolated trilinearly,
     in transmittance or optical depth by the corners' curvature (:meth:`_cached_tau`; cost
-    per camera node: one 8-corner lookup instead of a shadow march).
+    per camera node: one 8-corner lookup instead of a shadow march). For a point light strictly
+    inside the box the corners' optical depths come from one bundle of rays shared by all of
+    them (:func:`._lightcache.point_light_tau`: ~6 R^3 medium samples, two-point Gauss-Legendre
+    between the lattice's planes, instead of (R + 1)^3 marches of ``shadow``'s steps; exact in
+    a homogeneous medium); otherwise (directional lights, a star outside the box) each corner
+    marches with ``shadow``. Measured on nebula-shell by
+    ``benchmarks/scripts/light_cache_cost.py`` (benchmarks/RESULTS_render.md).
     ``light_cache="auto"`` (default) uses 64^3 for media without closed-form optical depth
     and finite bounds, and none otherwise: on the nebula-shell scene it gave the same error
     against Mitsuba (rel L2 0.01193 vs 0.01191 with full 64-step shadow marches) at 1/24 of
@@ -249,8 +257,23 @@ class SingleScattering(AbstractIntegrator):
                 wi, _, dist = light.sample(p, None)
                 return scene.spectrum(self._shadow_tau(medium, p, wi, dist))
 
-            tau = jax.lax.map(jax.vmap(tau_at), pts.reshape(r + 1, -1, 3))  # rows of points
-            tau = tau.reshape(r + 1, r + 1, r + 1, -1)
+            def marched(pts=pts, tau_at=tau_at):
+                tau = jax.lax.map(jax.vmap(tau_at), pts.reshape(r + 1, -1, 3))  # rows of points
+                return tau.reshape(r + 1, r + 1, r + 1, -1)
+
+            if (CACHE_BUNDLE and isinstance(light, PointLight)
+                    and not medium.has_exact_optical_depth):
+                # a star inside the box: one bundle of rays for all corners (~6 R^3 samples
+                # instead of R^3 marches); outside it, corner by corner (the rays' entries
+                # into the box would put kinks between the bundle's directions)
+                def bundled(light=light):
+                    t = point_light_tau(medium, light.position, r)
+                    return jnp.broadcast_to(t, t.shape[:3] + (scene.n_wavelengths,))
+
+                inside = jnp.all((light.position > box[0]) & (light.position < box[1]))
+                tau = jax.lax.cond(inside, bundled, marched)
+            else:
+                tau = marched()
             # leading trilinear errors, per axis in lattice units: interpolating tau errs by
             # tau''/8 (relative, in T), interpolating T by (tau'^2 - tau'')/8
             e_tau = jnp.zeros_like(tau)

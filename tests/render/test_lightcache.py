@@ -1,0 +1,142 @@
+"""The light cache of a point light built from one bundle of rays
+(pmastro/integrators/_lightcache.py): exact in a homogeneous medium wherever the star is, second
+order in a smooth one against a finely marched reference, the corner-by-corner march where the
+star is outside the box, and gradients through it."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from conftest import X64, rounding_rtol  # noqa: E402
+
+from pmastro import media, phase
+from pmastro.integrators import SingleScattering
+from pmastro.integrators._lightcache import point_light_tau
+from pmastro.lights import PointLight
+from pmastro.scene import Scene
+from pmastro.transmittance import RayMarching
+
+BOX = np.array([[-1.0, -0.5, -2.0], [1.0, 1.5, 0.0]])  # not a cube, not centred
+
+
+def corners(box, r):
+    c = [np.arange(r + 1) / r * (box[1, k] - box[0, k]) + box[0, k] for k in range(3)]
+    z, y, x = np.meshgrid(c[2], c[1], c[0], indexing="ij")
+    return np.stack([x, y, z], -1)  # [z, y, x], as the cache
+
+
+def inside_length(box, pos, p):
+    """Length of the segment pos -> p inside the box (slabs)."""
+    d = p - pos
+    safe = np.where(d == 0.0, 1e-300, d)
+    lo, hi = (box[0] - pos) / safe, (box[1] - pos) / safe
+    t0 = np.clip(np.max(np.minimum(lo, hi), -1), 0.0, 1.0)
+    t1 = np.clip(np.min(np.maximum(lo, hi), -1), 0.0, 1.0)
+    return np.maximum(t1 - t0, 0.0) * np.linalg.norm(d, axis=-1)
+
+
+@pytest.mark.parametrize("r", [7, 12])
+@pytest.mark.parametrize("pos", [[0.13, 0.21, -0.77],  # anywhere
+                                 [0.0, 0.5, -1.0],  # the box's centre: on a lattice node (r even)
+                                 [-0.99, 1.49, -0.01],  # next to a corner of the box
+                                 [1.0 / 6.0, 0.3, -1.2]])  # on a lattice plane for r = 12
+def test_bundle_is_exact_in_a_homogeneous_grid(r, pos):
+    # tau / l is the same for every direction in a homogeneous medium, and two-point
+    # Gauss-Legendre is exact for a constant: the cache's corners are exact to rounding
+    sig = 3.0
+    m = media.Grid(np.ones((8, 8, 8)), BOX, sigma_t=sig, albedo=0.5, phase=phase.Isotropic())
+    pos = np.asarray(pos)
+    tau = np.asarray(point_light_tau(m, jnp.asarray(pos, m.bounds.dtype), r))[..., 0]
+    exact = sig * np.linalg.norm(corners(BOX, r) - pos, axis=-1)
+    assert np.abs(tau - exact).max() <= rounding_rtol() * 10 * exact.max()
+
+
+def _shell(width=0.3, scale=1.0):
+    return media.EllipsoidalShell([0.6, 0.5, 0.4], width, sigma_t=6.0 * scale, albedo=0.8,
+                                  phase=phase.Isotropic(), center=[0.05, -0.02, 0.0],
+                                  orientation=[0.3, 0.4, 0.0])
+
+
+POS = [0.11, 0.07, -0.05]  # inside the shell, off its centre and off the lattices
+
+
+def _marched(medium, pts, steps=1024):
+    light = PointLight(POS, 1.0)
+
+    def one(p):
+        wi, _, dist = light.sample(p, None)
+        return RayMarching(steps).optical_depth(medium, p, wi, dist)[0][0]
+
+    return np.asarray(jax.lax.map(jax.vmap(one), jnp.asarray(pts).reshape(-1, 256, 3))).ravel()
+
+
+def test_bundle_corners_converge_in_a_smooth_medium():
+    if not X64:
+        pytest.skip("float64 convergence")
+    m = _shell()
+    errs = []
+    for r in (16, 32):
+        tau = np.asarray(point_light_tau(m, jnp.asarray(POS), r))[..., 0].ravel()
+        pts = corners(np.asarray(m.bounds), r).reshape(-1, 3)
+        pad = (-len(pts)) % 256
+        ref = _marched(m, np.concatenate([pts, np.repeat(pts[:1], pad, 0)]))[: len(pts)]
+        errs.append(np.abs(tau - ref).mean() / ref.max())
+    # measured (2026-12-21): 2.1e-3, 2.0e-4 (the march of 2R steps per corner: 7.6e-5,
+    # 1.8e-5); at R = 64 4.8e-5, a quarter: second order from there on
+    assert errs[1] / errs[0] < 0.3, errs
+
+
+def test_bundle_costs_little_accuracy_where_the_cache_is_looked_up():
+    # the corners' extra error (their own interpolation between the bundle's directions) is
+    # small against the cache's trilinear lookup between corners, which both builds share:
+    # transmittance error at random points, bundle against corner-by-corner marches of 2R steps
+    if not X64:
+        pytest.skip("float64 comparison")
+    from pmastro.integrators import _deterministic as D
+
+    m = _shell(0.12)
+    sc = Scene(m, PointLight(POS, 1.0))
+    box = np.asarray(m.bounds)
+    x = np.random.default_rng(1).uniform(box[0], box[1], (4096, 3))
+    ref = _marched(m, x, 2048)
+    rms = {}
+    for bundle in (False, True):
+        old, D.CACHE_BUNDLE = D.CACHE_BUNDLE, bundle
+        try:
+            integ = SingleScattering(8, light_cache=32, shadow=RayMarching(64))
+            tab = integ.prepare(sc)[0]
+        finally:
+            D.CACHE_BUNDLE = old
+        look = jax.vmap(lambda p, integ=integ, tab=tab: integ._cached_tau(sc, tab, p))
+        t = np.asarray(look(jnp.asarray(x)))[:, 0]
+        rms[bundle] = np.sqrt(np.mean((np.exp(-t) - np.exp(-ref)) ** 2))
+    # measured: rms 3.55e-3 (bundle) against 3.34e-3 (march), 1.06x
+    assert rms[True] < 1.2 * rms[False], rms
+
+
+def test_a_star_outside_the_box_falls_back_to_marching():
+    # outside the box the rays' entries would put kinks between the bundle's directions, so
+    # prepare marches each corner: its cache equals the march with the integrator's shadow
+    m = media.Grid(np.ones((4, 4, 4)), BOX, sigma_t=3.0, albedo=0.5, phase=phase.Isotropic())
+    for pos in ([2.5, 2.7, 1.9], [1.0, -0.5, 0.0]):  # outside; on a corner of the box
+        sc = Scene(m, PointLight(pos, 1.0))
+        integ = SingleScattering(8, light_cache=6, shadow=RayMarching(512))
+        table = np.asarray(jax.jit(integ.prepare)(sc)[0])
+        tau = table[:, 0].reshape(7, 7, 7)
+        exact = 3.0 * inside_length(BOX, np.asarray(pos), corners(BOX, 6))
+        assert np.abs(tau - exact).max() < 2e-2 * exact.max(), np.abs(tau - exact).max()
+
+
+def test_gradient_through_the_bundle_cache():
+    if not X64:
+        pytest.skip("float64 finite differences")
+
+    def f(scale):
+        integ = SingleScattering(8, light_cache=24)
+        tab = integ.prepare(Scene(_shell(0.3, scale), PointLight(POS, 1.0)))[0][:, 0]
+        return jnp.sum(jnp.sin(tab))
+
+    g = float(jax.grad(f)(1.0))
+    h = 1e-5
+    fd = (float(f(1.0 + h)) - float(f(1.0 - h))) / (2 * h)
+    assert np.isfinite(g) and abs(g - fd) <= 1e-7 * abs(fd), (g, fd)

@@ -1,0 +1,84 @@
+"""Error of the light cache's corners and lookups, built from one bundle of rays or by corner
+marches, in a smooth ellipsoidal shell (the medium of tests/render/test_lightcache.py).
+
+    taskset -c 0 python benchmarks/scripts/light_cache_bundle_error.py [--sizes 8,16,32,64]
+
+Per cache resolution R: (1) at the (R + 1)^3 corners, the largest and mean |tau - tau_ref| / max
+tau_ref of the bundle and of 2R-step marches, tau_ref a 4096-step march; (2) at 4000 random
+points, the rms and largest transmittance error of ``SingleScattering``'s cache lookup with
+either build, against 2048-step marches (R <= 48). Float64.
+"""
+
+import argparse
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+jax.config.update("jax_enable_x64", True)
+sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "tests" / "render"))
+
+from test_lightcache import POS, _shell, corners  # noqa: E402
+
+from pmastro.integrators import SingleScattering  # noqa: E402
+from pmastro.integrators import _deterministic as D  # noqa: E402
+from pmastro.integrators._lightcache import point_light_tau  # noqa: E402
+from pmastro.lights import PointLight  # noqa: E402
+from pmastro.scene import Scene  # noqa: E402
+from pmastro.transmittance import RayMarching  # noqa: E402
+
+
+def marched(medium, pts, steps):
+    light = PointLight(POS, 1.0)
+
+    def one(p):
+        wi, _, dist = light.sample(p, None)
+        return RayMarching(steps).optical_depth(medium, p, wi, dist)[0][0]
+
+    pts = np.asarray(pts).reshape(-1, 3)
+    pad = (-len(pts)) % 512
+    x = jnp.asarray(np.concatenate([pts, np.repeat(pts[:1], pad, 0)]).reshape(-1, 512, 3))
+    return np.asarray(jax.lax.map(jax.vmap(one), x)).ravel()[: len(pts)]
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--sizes", default="8,16,32,64")
+    a = ap.parse_args()
+    for width in (0.12, 0.3):
+        m = _shell(width)
+        box = np.asarray(m.bounds)
+        print(f"\nshell width {width}\n")
+        print("| R | bundle corners: max / mean | march 2R corners: max / mean |")
+        print("|---|---|---|")
+        for r in (int(x) for x in a.sizes.split(",")):
+            pts = corners(box, r)
+            ref = marched(m, pts, 4096)
+            b = np.asarray(point_light_tau(m, jnp.asarray(POS), r))[..., 0].ravel()
+            mc = marched(m, pts, 2 * r)
+            s = ref.max()
+            print(f"| {r} | {np.abs(b - ref).max() / s:.2e} / {np.abs(b - ref).mean() / s:.2e} "
+                  f"| {np.abs(mc - ref).max() / s:.2e} / {np.abs(mc - ref).mean() / s:.2e} |",
+                  flush=True)
+        sc = Scene(m, PointLight(POS, 1.0))
+        x = np.random.default_rng(1).uniform(box[0], box[1], (4000, 3))
+        ref = marched(m, x, 2048)
+        print("\n| R | lookup T error, march 2R: rms / max | bundle: rms / max |\n|---|---|---|")
+        for r in (16, 32, 48):
+            row = []
+            for bundle in (False, True):
+                D.CACHE_BUNDLE = bundle
+                integ = SingleScattering(8, light_cache=r, shadow=RayMarching(2 * r))
+                tab = integ.prepare(sc)[0]
+                look = jax.vmap(lambda p, integ=integ, tab=tab, sc=sc:
+                                integ._cached_tau(sc, tab, p))
+                e = np.abs(np.exp(-np.asarray(look(jnp.asarray(x)))[:, 0]) - np.exp(-ref))
+                row.append(f"{np.sqrt(np.mean(e ** 2)):.2e} / {e.max():.2e}")
+            D.CACHE_BUNDLE = True
+            print(f"| {r} | {row[0]} | {row[1]} |", flush=True)
+
+
+if __name__ == "__main__":
+    main()

@@ -6,7 +6,9 @@ marches, in a smooth ellipsoidal shell (the medium of tests/render/test_lightcac
 Per cache resolution R: (1) at the (R + 1)^3 corners, the largest and mean |tau - tau_ref| / max
 tau_ref of the bundle and of 2R-step marches, tau_ref a 4096-step march; (2) at 4000 random
 points, the rms and largest transmittance error of ``SingleScattering``'s cache lookup with
-either build, against 2048-step marches (R <= 48). Float64.
+either build, against 2048-step marches (R <= 48); (3) the same lookups for a directional
+light on nebula-shell's grid under two suns (the marched cache with 128 steps per corner).
+Float64.
 """
 
 import argparse
@@ -22,10 +24,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "tests" / "render")
 
 from test_lightcache import POS, _shell, corners  # noqa: E402
 
+from pmastro import media, phase  # noqa: E402
 from pmastro.integrators import SingleScattering  # noqa: E402
 from pmastro.integrators import _deterministic as D  # noqa: E402
 from pmastro.integrators._lightcache import point_light_tau  # noqa: E402
-from pmastro.lights import PointLight  # noqa: E402
+from pmastro.lights import DirectionalLight, PointLight  # noqa: E402
 from pmastro.scene import Scene  # noqa: E402
 from pmastro.transmittance import RayMarching  # noqa: E402
 
@@ -78,6 +81,39 @@ def main():
                 row.append(f"{np.sqrt(np.mean(e ** 2)):.2e} / {e.max():.2e}")
             D.CACHE_BUNDLE = True
             print(f"| {r} | {row[0]} | {row[1]} |", flush=True)
+
+    directional()
+
+
+def directional():
+    root = Path(__file__).resolve().parents[2]
+    dens = np.load(root / "models/nebulae/shell_density.npy")
+    box = np.array([[-1.0, -1.0, -1.0], [1.0, 1.0, 1.0]])
+    x = np.random.default_rng(2).uniform(box[0], box[1], (4096, 3))
+    print("\nnebula-shell grid, directional light\n")
+    print("| to_sun | R | lookup T rms, march 128 | bundle | ratio |\n|---|---|---|---|---|")
+    for w in ([0.9, 0.1, 0.42], [0.3, 0.2, 0.93]):
+        sc = Scene(media.Grid(dens, box, sigma_t=8.0, albedo=0.8, phase=phase.Isotropic()),
+                   DirectionalLight(w, 1.0))
+        light = sc.delta_lights[0]
+
+        def fine(p, sc=sc, light=light):
+            return RayMarching(2048).optical_depth(sc.medium, p, light.to_sun, jnp.inf)[0][0]
+
+        ref = np.asarray(jax.lax.map(jax.vmap(fine), jnp.asarray(x).reshape(16, -1, 3))).ravel()
+        for r in (32, 48, 64):
+            out = []
+            for bundle in (False, True):
+                D.CACHE_BUNDLE = bundle
+                integ = SingleScattering(8, light_cache=r, shadow=RayMarching(128))
+                tab = integ.prepare(sc)[0]
+                look = jax.vmap(lambda p, integ=integ, tab=tab, sc=sc:
+                                integ._cached_tau(sc, tab, p))
+                t = np.asarray(look(jnp.asarray(x)))[:, 0]
+                out.append(np.sqrt(np.mean((np.exp(-t) - np.exp(-ref)) ** 2)))
+            D.CACHE_BUNDLE = True
+            print(f"| {w} | {r} | {out[0]:.3e} | {out[1]:.3e} | {out[1] / out[0]:.2f} |",
+                  flush=True)
 
 
 if __name__ == "__main__":

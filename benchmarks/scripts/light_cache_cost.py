@@ -12,7 +12,9 @@ report's reference, for
 - "march 64": the same with ``SingleScattering``'s default shadow, RayMarching(64),
 - "bundle": one bundle of rays for all corners (``pmastro/integrators/_lightcache.py``,
   ~6 R^3 samples; the default for a point light inside the box).
-Float64; the builds alternate within each R.
+Float64; the builds alternate within each R. ``--sun X,Y,Z``: the same grid lit by a
+directional light instead of the star (4 rays per pixel; the reference is a render without a
+cache, 512-step shadow marches at every node).
 """
 
 import argparse
@@ -32,9 +34,21 @@ from pmastro.transmittance import RayMarching  # noqa: E402
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--sizes", default="32,48,64,96,128")
+    ap.add_argument("--sun", default=None)
     a = ap.parse_args()
     scene, cam = report._scene_camera("shell-single")
-    ref = report.references()["shell-single"][0]
+    spp = 16
+    if a.sun:
+        from pmastro.lights import DirectionalLight
+        from pmastro.scene import Scene
+
+        scene = Scene(scene.medium, DirectionalLight([float(v) for v in a.sun.split(",")], 1.0))
+        spp = 4
+        ref = render(scene, cam, SingleScattering(256, light_cache=None,
+                                                  shadow=RayMarching(512)), spp=spp,
+                     key=jax.random.key(2))
+    else:
+        ref = report.references()["shell-single"][0]
     print("| cache R | build | prepare s | rel L2 |\n|---|---|---|---|")
     for lc in (int(x) for x in a.sizes.split(",")):
         for name, bundle, steps in (("march 2R", False, max(32, 2 * lc)),
@@ -46,8 +60,8 @@ def main():
             t0 = time.perf_counter()
             p = jax.block_until_ready(f(scene))
             tp = time.perf_counter() - t0
-            img = render(scene, cam, integ, spp=16, key=jax.random.key(2), focus="lights",
-                         prepared=p)
+            img = render(scene, cam, integ, spp=spp, key=jax.random.key(2),
+                         focus=None if a.sun else "lights", prepared=p)
             print(f"| {lc} | {name} | {tp:.3f} | {report.rel_l2(img, ref):.3e} |", flush=True)
     D.CACHE_BUNDLE = True
 

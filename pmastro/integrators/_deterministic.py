@@ -7,14 +7,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..lights import PointLight
+from ..lights import DirectionalLight, PointLight
 from ..media._grid import trilinear_corners
 from ..transmittance import AbstractDeterministicEstimator, RayMarching
 from ._base import AbstractIntegrator, equiangular_frame, surface_distance, surface_visible
-from ._lightcache import point_light_tau
+from ._lightcache import directional_light_tau, point_light_tau
 
 _BIG = 1e30
-CACHE_BUNDLE = True  # point lights' light cache from one bundle of rays (False: marches)
+CACHE_BUNDLE = True  # light caches from one bundle of rays (False: corner marches)
 
 
 def _check_n(owner, n):
@@ -167,12 +167,13 @@ class SingleScattering(AbstractIntegrator):
     (R + 1)^3 corners of R^3 cells over the medium's bounds and interpolated trilinearly,
     in transmittance or optical depth by the corners' curvature (:meth:`_cached_tau`; cost
     per camera node: one 8-corner lookup instead of a shadow march). For a point light strictly
-    inside the box the corners' optical depths come from one bundle of rays shared by all of
-    them (:func:`._lightcache.point_light_tau`: ~6 R^3 medium samples, two-point Gauss-Legendre
-    between the lattice's planes, instead of (R + 1)^3 marches of ``shadow``'s steps; exact in
-    a homogeneous medium); otherwise (directional lights, a star outside the box) each corner
-    marches with ``shadow``. Measured on nebula-shell by
-    ``benchmarks/scripts/light_cache_cost.py`` (benchmarks/RESULTS_render.md).
+    inside the box and for a directional light the corners' optical depths come from one bundle
+    of rays shared by all of them (:mod:`._lightcache`: ~6 R^3 and ~8 R^3 medium samples,
+    two-point Gauss-Legendre between the lattice's planes, instead of (R + 1)^3 marches of
+    ``shadow``'s steps; exact in a homogeneous medium where the rays leave the box through
+    the same face); for a star outside the box each corner marches with ``shadow``. Measured
+    by ``benchmarks/scripts/light_cache_cost.py`` and ``light_cache_bundle_error.py``
+    (benchmarks/RESULTS_render.md).
     ``light_cache="auto"`` (default) uses 64^3 for media without closed-form optical depth
     and finite bounds, and none otherwise: on the nebula-shell scene it gave the same error
     against Mitsuba (rel L2 0.01193 vs 0.01191 with full 64-step shadow marches) at 1/24 of
@@ -272,6 +273,10 @@ class SingleScattering(AbstractIntegrator):
 
                 inside = jnp.all((light.position > box[0]) & (light.position < box[1]))
                 tau = jax.lax.cond(inside, bundled, marched)
+            elif (CACHE_BUNDLE and isinstance(light, DirectionalLight)
+                    and not medium.has_exact_optical_depth):  # parallel rays, one bundle
+                t = directional_light_tau(medium, light.to_sun, r)
+                tau = jnp.broadcast_to(t, t.shape[:3] + (scene.n_wavelengths,))
             else:
                 tau = marched()
             # leading trilinear errors, per axis in lattice units: interpolating tau errs by

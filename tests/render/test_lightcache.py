@@ -1,7 +1,11 @@
-"""The light cache of a point light built from one bundle of rays
-(pmastro/integrators/_lightcache.py): exact in a homogeneous medium wherever the star is, second
-order in a smooth one against a finely marched reference, the corner-by-corner march where the
-star is outside the box, and gradients through it."""
+"""The light cache built from one bundle of rays (pmastro/integrators/_lightcache.py). Point
+lights: exact in a homogeneous medium wherever the star is inside the box, converging in a
+smooth one against finely marched references, within 1.2x of the marched cache's error where
+the cache is looked up, the corner-by-corner march where the star is outside the box, and
+gradients through it. Directional lights: exact where the rays leave through the sunward
+face, the lookup error and the gradient."""
+
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -12,7 +16,7 @@ from conftest import X64, rounding_rtol  # noqa: E402
 from pmastro import media, phase
 from pmastro.integrators import SingleScattering
 from pmastro.integrators._lightcache import point_light_tau
-from pmastro.lights import PointLight
+from pmastro.lights import DirectionalLight, PointLight
 from pmastro.scene import Scene
 from pmastro.transmittance import RayMarching
 
@@ -134,6 +138,94 @@ def test_gradient_through_the_bundle_cache():
     def f(scale):
         integ = SingleScattering(8, light_cache=24)
         tab = integ.prepare(Scene(_shell(0.3, scale), PointLight(POS, 1.0)))[0][:, 0]
+        return jnp.sum(jnp.sin(tab))
+
+    g = float(jax.grad(f)(1.0))
+    h = 1e-5
+    fd = (float(f(1.0 + h)) - float(f(1.0 - h))) / (2 * h)
+    assert np.isfinite(g) and abs(g - fd) <= 1e-7 * abs(fd), (g, fd)
+
+
+# -- directional lights ------------------------------------------------------------------------
+def _exit_distance(box, p, w):
+    safe = np.where(w == 0.0, 1.0, w)
+    t = np.where(w > 0, (box[1] - p) / safe, np.where(w < 0, (box[0] - p) / safe, np.inf))
+    return np.min(t, -1), np.argmin(t, -1)
+
+
+@pytest.mark.parametrize("box", [BOX, np.array([[-1e3, -1e3, -1.0], [1e3, 1e3, 1.0]])])
+@pytest.mark.parametrize("w", [[0.0, 0.0, 1.0], [0.6, 0.0, 0.8], [-0.3, 0.5, -0.81],
+                               [0.05, -0.02, 0.998]])
+def test_directional_bundle_is_exact_where_the_rays_leave_through_the_sunward_face(box, w):
+    # in a homogeneous medium the optical depth toward the sun is sigma times the distance to
+    # where the ray leaves the box: constant across the rays that leave through the face the
+    # bundle's planes are parallel to, so the corners whose rays and neighbours' rays all leave
+    # there are exact; beside the other faces it is first order (see the lookups, below)
+    from pmastro.integrators._lightcache import directional_light_tau
+
+    sig, r = 3.0, 12
+    m = media.Grid(np.ones((4, 4, 4)), box, sigma_t=sig, albedo=0.5, phase=phase.Isotropic())
+    w = np.asarray(w) / np.linalg.norm(w)
+    tau = np.asarray(directional_light_tau(m, jnp.asarray(w, m.bounds.dtype), r))[..., 0]
+    p = corners(box, r)
+    dist, face = _exit_distance(box, p, w)
+    a = int(np.argmax(np.abs(w) / ((box[1] - box[0]) / r)))  # the bundle's axis
+    # keep the corners whose exit, and the exits of points up to 2 cells beside them, are on
+    # the sunward face of axis a
+    h = (box[1] - box[0]) / r
+    ok = face == a
+    for k in range(3):
+        if k == a:
+            continue
+        for sgn in (-2, 2):
+            q = p.copy()
+            q[..., k] += sgn * h[k]
+            ok &= _exit_distance(box, q, w)[1] == a
+    assert ok.sum() > 0.2 * ok.size
+    exact = sig * dist
+    assert np.abs(tau - exact)[ok].max() <= rounding_rtol() * 10 * exact.max()
+
+
+def test_the_directional_bundle_beats_a_marched_cache_at_fewer_samples_and_its_gradient_is_right():
+    if not X64:
+        pytest.skip("float64 comparison")
+    from pmastro.integrators import _deterministic as D
+
+    dens = np.load(Path(__file__).resolve().parents[2] / "models/nebulae/shell_density.npy")
+    box = np.array([[-1.0, -1.0, -1.0], [1.0, 1.0, 1.0]])
+
+    def scene(scale):
+        m = media.Grid(dens, box, sigma_t=8.0 * scale, albedo=0.8, phase=phase.Isotropic())
+        return Scene(m, DirectionalLight([0.9, 0.1, 0.42], 1.0))
+
+    x = np.random.default_rng(2).uniform(box[0], box[1], (4096, 3))
+    sc = scene(1.0)
+    light = sc.delta_lights[0]
+
+    def fine(p):
+        return RayMarching(2048).optical_depth(sc.medium, p, light.to_sun, jnp.inf)[0][0]
+
+    ref = np.asarray(jax.lax.map(jax.vmap(fine), jnp.asarray(x).reshape(16, -1, 3))).ravel()
+    rms = {}
+    # the marched cache at R = 32 with 128 steps per corner: 33^3 x 128 = 4.6e6 samples; the
+    # bundle at R = 48: 49 x 97^2 x 2 = 9.2e5
+    for bundle, r in ((False, 32), (True, 48)):
+        old, D.CACHE_BUNDLE = D.CACHE_BUNDLE, bundle
+        try:
+            integ = SingleScattering(8, light_cache=r, shadow=RayMarching(128))
+            tab = integ.prepare(sc)[0]
+        finally:
+            D.CACHE_BUNDLE = old
+        look = jax.vmap(lambda p, integ=integ, tab=tab: integ._cached_tau(sc, tab, p))
+        t = np.asarray(look(jnp.asarray(x)))[:, 0]
+        rms[bundle] = np.sqrt(np.mean((np.exp(-t) - np.exp(-ref)) ** 2))
+    # at equal R the bundle's lookups err 1.27-1.38x the marched cache's (R = 32, 48, 64, two
+    # suns: benchmarks/scripts/light_cache_bundle_error.py); at a fifth of the samples it is the
+    # more accurate (measured: 4.97e-3 against 8.59e-3)
+    assert rms[True] < rms[False], rms
+
+    def f(scale):
+        tab = SingleScattering(8, light_cache=16).prepare(scene(scale))[0][:, 0]
         return jnp.sum(jnp.sin(tab))
 
     g = float(jax.grad(f)(1.0))

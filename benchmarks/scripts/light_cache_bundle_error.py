@@ -12,7 +12,6 @@ Float64.
 """
 
 import argparse
-import sys
 from pathlib import Path
 
 import jax
@@ -20,9 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 jax.config.update("jax_enable_x64", True)
-sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "tests" / "render"))
 
-from test_lightcache import POS, _shell, corners  # noqa: E402
 
 from pmastro import media, phase  # noqa: E402
 from pmastro.integrators import SingleScattering  # noqa: E402
@@ -31,6 +28,20 @@ from pmastro.integrators._lightcache import point_light_tau  # noqa: E402
 from pmastro.lights import DirectionalLight, PointLight  # noqa: E402
 from pmastro.scene import Scene  # noqa: E402
 from pmastro.transmittance import RayMarching  # noqa: E402
+
+POS = [0.11, 0.07, -0.05]  # the star: inside the shell, off its centre and off the lattices
+
+
+def _shell(width):  # the smooth medium of tests/render/test_lightcache.py
+    return media.EllipsoidalShell([0.6, 0.5, 0.4], width, sigma_t=6.0, albedo=0.8,
+                                  phase=phase.Isotropic(), center=[0.05, -0.02, 0.0],
+                                  orientation=[0.3, 0.4, 0.0])
+
+
+def corners(box, r):  # the cache's lattice, [z, y, x]
+    c = [np.arange(r + 1) / r * (box[1, k] - box[0, k]) + box[0, k] for k in range(3)]
+    z, y, x = np.meshgrid(c[2], c[1], c[0], indexing="ij")
+    return np.stack([x, y, z], -1)
 
 
 def marched(medium, pts, steps):

@@ -42,6 +42,24 @@ import numpy as np
 _GL = 0.5 / np.sqrt(3.0)  # two-point Gauss-Legendre nodes on [-1/2, 1/2] (weights 1/2 each)
 
 
+def _lattice(medium, r):
+    """``(lo, hi, q)``: the medium's box and its lattice's plane coordinates q (R + 1, 3)."""
+    box = medium.bounds
+    lo, hi = box[0], box[1]
+    q = lo[None, :] + (jnp.arange(r + 1, dtype=box.dtype) / r)[:, None] * (hi - lo)[None, :]
+    return lo, hi, q
+
+
+def _bilinear(tab, i, gu, gv, m):
+    """``tab[i]`` (planes x (m + 1) x (m + 1) x n_wl) interpolated bilinearly at the grid
+    coordinates ``(gu, gv)`` in [0, m], per row of ``i``."""
+    ju = jnp.minimum(jnp.floor(gu), m - 1).astype(jnp.int32)
+    jv = jnp.minimum(jnp.floor(gv), m - 1).astype(jnp.int32)
+    fu, fv = (gu - ju)[:, None], (gv - jv)[:, None]
+    return ((1 - fu) * (1 - fv) * tab[i, ju, jv] + fu * (1 - fv) * tab[i, ju + 1, jv]
+            + (1 - fu) * fv * tab[i, ju, jv + 1] + fu * fv * tab[i, ju + 1, jv + 1])
+
+
 def point_light_tau(medium, position, r: int, m: int | None = None):
     """Optical depth from ``position`` (strictly inside ``medium.bounds``) to each of the
     (R + 1)^3 corners of the R^3 cells over ``medium.bounds``, shape
@@ -49,12 +67,9 @@ def point_light_tau(medium, position, r: int, m: int | None = None):
     each cube-map face (default R: with the light at the box's centre the rays then cross the
     farthest planes one lattice spacing apart)."""
     m = int(r) if m is None else int(m)
-    box = medium.bounds
-    dt = box.dtype
-    lo, hi = box[0], box[1]
+    lo, hi, q = _lattice(medium, r)
+    dt = q.dtype
     pos = jnp.asarray(position, dt)
-    size = hi - lo
-    q = lo[None, :] + (jnp.arange(r + 1, dtype=dt) / r)[:, None] * size[None, :]  # (R+1, 3)
     uu = -1.0 + 2.0 * jnp.arange(m + 1, dtype=dt) / m
     sig = jax.vmap(jax.vmap(lambda x: medium.sigma_t(jnp.clip(x, lo, hi))))
     planes = []
@@ -104,12 +119,7 @@ def point_light_tau(medium, position, r: int, m: int | None = None):
             u, v = delta[:, b] / da_safe, delta[:, c] / da_safe
             gu = jnp.clip((u + 1.0) * (0.5 * m), 0.0, m)
             gv = jnp.clip((v + 1.0) * (0.5 * m), 0.0, m)
-            ju = jnp.minimum(jnp.floor(gu), m - 1).astype(jnp.int32)
-            jv = jnp.minimum(jnp.floor(gv), m - 1).astype(jnp.int32)
-            fu, fv = (gu - ju)[:, None], (gv - jv)[:, None]
-            tab, i = planes[a], lat[:, a]
-            val = ((1 - fu) * (1 - fv) * tab[i, ju, jv] + fu * (1 - fv) * tab[i, ju + 1, jv]
-                   + (1 - fu) * fv * tab[i, ju, jv + 1] + fu * fv * tab[i, ju + 1, jv + 1])
+            val = _bilinear(planes[a], lat[:, a], gu, gv, m)
             ell = jnp.sqrt(1.0 + u * u + v * v)[:, None]
             tau = jnp.where(((axis == a) & (da != 0.0))[:, None], ell * val, tau)
         return tau
@@ -133,12 +143,10 @@ def directional_light_tau(medium, to_sun, r: int, n: int | None = None):
     the box's edges, where the rays leave through different faces, it is first order there,
     as is the cache's own interpolation between corners across those shadow edges."""
     n = 2 * int(r) if n is None else int(n)
-    box = medium.bounds
-    dt = box.dtype
-    lo, hi = box[0], box[1]
-    w = jnp.asarray(to_sun, dt)
+    lo, hi, q = _lattice(medium, r)
+    dt = q.dtype
     size = hi - lo
-    q = lo[None, :] + (jnp.arange(r + 1, dtype=dt) / r)[:, None] * size[None, :]  # (R+1, 3)
+    w = jnp.asarray(to_sun, dt)
     big = jnp.asarray(np.finfo(np.dtype(dt)).max, dt)
     sig = jax.vmap(jax.vmap(medium.sigma_t))
     jj = jnp.arange(n + 1, dtype=dt)
@@ -158,7 +166,8 @@ def directional_light_tau(medium, to_sun, r: int, n: int | None = None):
         def slab(y, s_k, lo_k, hi_k):
             s_safe = jnp.where(s_k == 0.0, 1.0, s_k)
             t0, t1 = (lo_k - y) / s_safe, (hi_k - y) / s_safe
-            inside = (y >= lo_k) & (y <= hi_k)
+            tol = 1e-6 * (hi_k - lo_k)  # a ray along a face is inside (rounding of y)
+            inside = (y >= lo_k - tol) & (y <= hi_k + tol)
             a0 = jnp.where(s_k == 0.0, jnp.where(inside, -big, big), jnp.minimum(t0, t1))
             a1 = jnp.where(s_k == 0.0, jnp.where(inside, big, -big), jnp.maximum(t0, t1))
             return a0, a1
@@ -209,13 +218,7 @@ def directional_light_tau(medium, to_sun, r: int, n: int | None = None):
             i = lat[:, a]
             y0 = jnp.stack([p[:, b], p[:, c]], -1) - (p[:, a] - q[0, a])[:, None] * s[None, :]
             g = jnp.clip((y0 - y_lo[None, :]) / dy[None, :], 0.0, n)
-            j0 = jnp.minimum(jnp.floor(g), n - 1).astype(jnp.int32)
-            f = g - j0
-            fu, fv = f[:, :1], f[:, 1:]
-            ju, jv = j0[:, 0], j0[:, 1]
-            t = tau_planes
-            return ((1 - fu) * (1 - fv) * t[i, ju, jv] + fu * (1 - fv) * t[i, ju + 1, jv]
-                    + (1 - fu) * fv * t[i, ju, jv + 1] + fu * fv * t[i, ju + 1, jv + 1])
+            return _bilinear(tau_planes, i, g[:, 0], g[:, 1], n)
 
         return jax.lax.map(row, idx)  # (R+1, (R+1)^2, n_wl)
 

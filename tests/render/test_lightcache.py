@@ -74,6 +74,21 @@ def _marched(medium, pts, steps=1024):
     return np.asarray(jax.lax.map(jax.vmap(one), jnp.asarray(pts).reshape(-1, 256, 3))).ravel()
 
 
+def _lookup_rms(sc, x, ref, bundle, r, steps):
+    """rms transmittance error of the light cache (bundle or corner marches of ``steps``) of
+    resolution ``r`` looked up at the points ``x``, against optical depths ``ref``."""
+    from pmastro.integrators import _deterministic as D
+
+    old, D.CACHE_BUNDLE = D.CACHE_BUNDLE, bundle
+    try:
+        integ = SingleScattering(8, light_cache=r, shadow=RayMarching(steps))
+        tab = integ.prepare(sc)[0]
+    finally:
+        D.CACHE_BUNDLE = old
+    t = np.asarray(jax.vmap(lambda p: integ._cached_tau(sc, tab, p))(jnp.asarray(x)))[:, 0]
+    return np.sqrt(np.mean((np.exp(-t) - np.exp(-ref)) ** 2))
+
+
 def test_bundle_corners_converge_in_a_smooth_medium():
     if not X64:
         pytest.skip("float64 convergence")
@@ -96,24 +111,13 @@ def test_bundle_costs_little_accuracy_where_the_cache_is_looked_up():
     # transmittance error at random points, bundle against corner-by-corner marches of 2R steps
     if not X64:
         pytest.skip("float64 comparison")
-    from pmastro.integrators import _deterministic as D
 
     m = _shell(0.12)
     sc = Scene(m, PointLight(POS, 1.0))
     box = np.asarray(m.bounds)
     x = np.random.default_rng(1).uniform(box[0], box[1], (4096, 3))
     ref = _marched(m, x, 2048)
-    rms = {}
-    for bundle in (False, True):
-        old, D.CACHE_BUNDLE = D.CACHE_BUNDLE, bundle
-        try:
-            integ = SingleScattering(8, light_cache=32, shadow=RayMarching(64))
-            tab = integ.prepare(sc)[0]
-        finally:
-            D.CACHE_BUNDLE = old
-        look = jax.vmap(lambda p, integ=integ, tab=tab: integ._cached_tau(sc, tab, p))
-        t = np.asarray(look(jnp.asarray(x)))[:, 0]
-        rms[bundle] = np.sqrt(np.mean((np.exp(-t) - np.exp(-ref)) ** 2))
+    rms = {b: _lookup_rms(sc, x, ref, b, 32, 64) for b in (False, True)}
     # measured: rms 3.55e-3 (bundle) against 3.34e-3 (march), 1.06x
     assert rms[True] < 1.2 * rms[False], rms
 
@@ -189,7 +193,6 @@ def test_directional_bundle_is_exact_where_the_rays_leave_through_the_sunward_fa
 def test_the_directional_bundle_beats_a_marched_cache_at_fewer_samples_and_its_gradient_is_right():
     if not X64:
         pytest.skip("float64 comparison")
-    from pmastro.integrators import _deterministic as D
 
     dens = np.load(Path(__file__).resolve().parents[2] / "models/nebulae/shell_density.npy")
     box = np.array([[-1.0, -1.0, -1.0], [1.0, 1.0, 1.0]])
@@ -206,19 +209,9 @@ def test_the_directional_bundle_beats_a_marched_cache_at_fewer_samples_and_its_g
         return RayMarching(2048).optical_depth(sc.medium, p, light.to_sun, jnp.inf)[0][0]
 
     ref = np.asarray(jax.lax.map(jax.vmap(fine), jnp.asarray(x).reshape(16, -1, 3))).ravel()
-    rms = {}
     # the marched cache at R = 32 with 128 steps per corner: 33^3 x 128 = 4.6e6 samples; the
     # bundle at R = 48: 49 x 97^2 x 2 = 9.2e5
-    for bundle, r in ((False, 32), (True, 48)):
-        old, D.CACHE_BUNDLE = D.CACHE_BUNDLE, bundle
-        try:
-            integ = SingleScattering(8, light_cache=r, shadow=RayMarching(128))
-            tab = integ.prepare(sc)[0]
-        finally:
-            D.CACHE_BUNDLE = old
-        look = jax.vmap(lambda p, integ=integ, tab=tab: integ._cached_tau(sc, tab, p))
-        t = np.asarray(look(jnp.asarray(x)))[:, 0]
-        rms[bundle] = np.sqrt(np.mean((np.exp(-t) - np.exp(-ref)) ** 2))
+    rms = {b: _lookup_rms(sc, x, ref, b, r, 128) for b, r in ((False, 32), (True, 48))}
     # at equal R the bundle's lookups err 1.27-1.38x the marched cache's (R = 32, 48, 64, two
     # suns: benchmarks/scripts/light_cache_bundle_error.py); at a fifth of the samples it is the
     # more accurate (measured: 4.97e-3 against 8.59e-3)

@@ -83,14 +83,14 @@ def main():
         for r in (16, 32, 48):
             row = []
             for bundle in (False, True):
-                D.CACHE_BUNDLE = bundle
+                D.CACHE_BUNDLE = "always" if bundle else "never"
                 integ = SingleScattering(8, light_cache=r, shadow=RayMarching(2 * r))
                 tab = integ.prepare(sc)[0]
                 look = jax.vmap(lambda p, integ=integ, tab=tab, sc=sc:
                                 integ._cached_tau(sc, tab, p))
                 e = np.abs(np.exp(-np.asarray(look(jnp.asarray(x)))[:, 0]) - np.exp(-ref))
                 row.append(f"{np.sqrt(np.mean(e ** 2)):.2e} / {e.max():.2e}")
-            D.CACHE_BUNDLE = True
+            D.CACHE_BUNDLE = "grids"
             print(f"| {r} | {row[0]} | {row[1]} |", flush=True)
 
     directional()
@@ -115,14 +115,14 @@ def directional():
         for r in (32, 48, 64):
             out = []
             for bundle in (False, True):
-                D.CACHE_BUNDLE = bundle
+                D.CACHE_BUNDLE = "always" if bundle else "never"
                 integ = SingleScattering(8, light_cache=r, shadow=RayMarching(128))
                 tab = integ.prepare(sc)[0]
                 look = jax.vmap(lambda p, integ=integ, tab=tab, sc=sc:
                                 integ._cached_tau(sc, tab, p))
                 t = np.asarray(look(jnp.asarray(x)))[:, 0]
                 out.append(np.sqrt(np.mean((np.exp(-t) - np.exp(-ref)) ** 2)))
-            D.CACHE_BUNDLE = True
+            D.CACHE_BUNDLE = "grids"
             print(f"| {w} | {r} | {out[0]:.3e} | {out[1]:.3e} | {out[1] / out[0]:.2f} |",
                   flush=True)
 

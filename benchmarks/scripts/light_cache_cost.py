@@ -53,7 +53,7 @@ def main():
     for lc in (int(x) for x in a.sizes.split(",")):
         for name, bundle, steps in (("march 2R", False, max(32, 2 * lc)),
                                     ("march 64", False, 64), ("bundle", True, 64)):
-            D.CACHE_BUNDLE = bundle
+            D.CACHE_BUNDLE = "always" if bundle else "never"
             integ = SingleScattering(256, light_cache=lc, shadow=RayMarching(steps))
             f = jax.jit(lambda s, integ=integ: integ.prepare(s))
             jax.block_until_ready(f(scene))
@@ -63,7 +63,7 @@ def main():
             img = render(scene, cam, integ, spp=spp, key=jax.random.key(2),
                          focus=None if a.sun else "lights", prepared=p)
             print(f"| {lc} | {name} | {tp:.3f} | {report.rel_l2(img, ref):.3e} |", flush=True)
-    D.CACHE_BUNDLE = True
+    D.CACHE_BUNDLE = "grids"
 
 
 if __name__ == "__main__":

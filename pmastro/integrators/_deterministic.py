@@ -14,7 +14,24 @@ from ._base import AbstractIntegrator, equiangular_frame, surface_distance, surf
 from ._lightcache import directional_light_tau, point_light_tau
 
 _BIG = 1e30
-CACHE_BUNDLE = True  # light caches from one bundle of rays (False: corner marches)
+# light caches from one bundle of rays: "grids" (media holding a voxel grid), "always", "never"
+CACHE_BUNDLE = "grids"
+
+
+def _bundled(medium):
+    """Whether ``prepare`` builds the light cache from one bundle of rays (:mod:`._lightcache`)
+    rather than by corner marches. By default only for media holding a voxel grid, where each
+    sample is a gather: an analytic medium's samples are a few flops, and there the marches were
+    the faster build (the built-in default spec's Gaussian shell, 64^3 cache, float32: 0.032-0.034
+    s against 0.070-0.075 s, first calls with compilation 0.57-0.66 s against 1.7-2.0 s, where
+    the ``lax.cond`` between the two builds compiles both; two rounds of
+    ``benchmarks/scripts/light_cache_default_spec.py``)."""
+    if CACHE_BUNDLE in ("always", "never"):
+        return CACHE_BUNDLE == "always"
+    from ..media import Grid, Sum
+
+    members = medium.media if isinstance(medium, Sum) else (medium,)
+    return any(isinstance(x, Grid) for x in members)
 
 
 def _check_n(owner, n):
@@ -166,12 +183,14 @@ class SingleScattering(AbstractIntegrator):
     ``light_cache=R``: shadow optical depth of each light precomputed once per render on the
     (R + 1)^3 corners of R^3 cells over the medium's bounds and interpolated trilinearly,
     in transmittance or optical depth by the corners' curvature (:meth:`_cached_tau`; cost
-    per camera node: one 8-corner lookup instead of a shadow march). For a point light strictly
-    inside the box and for a directional light the corners' optical depths come from one bundle
+    per camera node: one 8-corner lookup instead of a shadow march). In a voxel grid, for a point
+    light strictly inside the box and for a directional light, the corners' optical depths come
+    from one bundle
     of rays shared by all of them (:mod:`._lightcache`: ~6 R^3 and ~8 R^3 medium samples,
     two-point Gauss-Legendre between the lattice's planes, instead of (R + 1)^3 marches of
     ``shadow``'s steps; exact in a homogeneous medium where the rays leave the box through
-    the same face); for a star outside the box each corner marches with ``shadow``. Measured
+    the same face); otherwise (a star outside the box; analytic media, whose samples are cheap:
+    :func:`_bundled`) each corner marches with ``shadow``. Measured
     by ``benchmarks/scripts/light_cache_cost.py`` and ``light_cache_bundle_error.py``
     (benchmarks/RESULTS_render.md).
     ``light_cache="auto"`` (default) uses 64^3 for media without closed-form optical depth
@@ -262,8 +281,8 @@ class SingleScattering(AbstractIntegrator):
                 tau = jax.lax.map(jax.vmap(tau_at), pts.reshape(r + 1, -1, 3))  # rows of points
                 return tau.reshape(r + 1, r + 1, r + 1, -1)
 
-            if (CACHE_BUNDLE and isinstance(light, PointLight)
-                    and not medium.has_exact_optical_depth):
+            if (isinstance(light, PointLight) and not medium.has_exact_optical_depth
+                    and _bundled(medium)):
                 # a star inside the box: one bundle of rays for all corners (~6 R^3 samples
                 # instead of R^3 marches); outside it, corner by corner (the rays' entries
                 # into the box would put kinks between the bundle's directions)
@@ -273,8 +292,8 @@ class SingleScattering(AbstractIntegrator):
 
                 inside = jnp.all((light.position > box[0]) & (light.position < box[1]))
                 tau = jax.lax.cond(inside, bundled, marched)
-            elif (CACHE_BUNDLE and isinstance(light, DirectionalLight)
-                    and not medium.has_exact_optical_depth):  # parallel rays, one bundle
+            elif (isinstance(light, DirectionalLight) and not medium.has_exact_optical_depth
+                    and _bundled(medium)):  # parallel rays, one bundle
                 t = directional_light_tau(medium, light.to_sun, r)
                 tau = jnp.broadcast_to(t, t.shape[:3] + (scene.n_wavelengths,))
             else:

@@ -79,7 +79,7 @@ def _lookup_rms(sc, x, ref, bundle, r, steps):
     resolution ``r`` looked up at the points ``x``, against optical depths ``ref``."""
     from pmastro.integrators import _deterministic as D
 
-    old, D.CACHE_BUNDLE = D.CACHE_BUNDLE, bundle
+    old, D.CACHE_BUNDLE = D.CACHE_BUNDLE, "always" if bundle else "never"
     try:
         integ = SingleScattering(8, light_cache=r, shadow=RayMarching(steps))
         tab = integ.prepare(sc)[0]
@@ -139,14 +139,20 @@ def test_gradient_through_the_bundle_cache():
     if not X64:
         pytest.skip("float64 finite differences")
 
+    from pmastro.integrators import _deterministic as D
+
     def f(scale):
         integ = SingleScattering(8, light_cache=24)
         tab = integ.prepare(Scene(_shell(0.3, scale), PointLight(POS, 1.0)))[0][:, 0]
         return jnp.sum(jnp.sin(tab))
 
-    g = float(jax.grad(f)(1.0))
-    h = 1e-5
-    fd = (float(f(1.0 + h)) - float(f(1.0 - h))) / (2 * h)
+    old, D.CACHE_BUNDLE = D.CACHE_BUNDLE, "always"  # (by default analytic media march)
+    try:
+        g = float(jax.grad(f)(1.0))
+        h = 1e-5
+        fd = (float(f(1.0 + h)) - float(f(1.0 - h))) / (2 * h)
+    finally:
+        D.CACHE_BUNDLE = old
     assert np.isfinite(g) and abs(g - fd) <= 1e-7 * abs(fd), (g, fd)
 
 
@@ -225,3 +231,12 @@ def test_the_directional_bundle_beats_a_marched_cache_at_fewer_samples_and_its_g
     h = 1e-5
     fd = (float(f(1.0 + h)) - float(f(1.0 - h))) / (2 * h)
     assert np.isfinite(g) and abs(g - fd) <= 1e-7 * abs(fd), (g, fd)
+
+
+def test_the_bundle_is_the_default_for_grids_only():
+    from pmastro.integrators import _deterministic as D
+
+    grid = media.Grid(np.ones((4, 4, 4)), BOX, sigma_t=3.0, albedo=0.5, phase=phase.Isotropic())
+    assert D.CACHE_BUNDLE == "grids"
+    assert D._bundled(grid) and D._bundled(media.Sum(grid, _shell()))
+    assert not D._bundled(_shell())

@@ -185,13 +185,12 @@ class SingleScattering(AbstractIntegrator):
     in transmittance or optical depth by the corners' curvature (:meth:`_cached_tau`; cost
     per camera node: one 8-corner lookup instead of a shadow march). In a voxel grid, for a point
     light strictly inside the box and for a directional light, the corners' optical depths come
-    from one bundle
-    of rays shared by all of them (:mod:`._lightcache`: ~6 R^3 and ~8 R^3 medium samples,
-    two-point Gauss-Legendre between the lattice's planes, instead of (R + 1)^3 marches of
-    ``shadow``'s steps; exact in a homogeneous medium where the rays leave the box through
-    the same face); otherwise (a star outside the box; analytic media, whose samples are cheap:
-    :func:`_bundled`) each corner marches with ``shadow``. Measured
-    by ``benchmarks/scripts/light_cache_cost.py`` and ``light_cache_bundle_error.py``
+    from one bundle of rays shared by all of them (:mod:`._lightcache`: ~6 R^3 and ~8 R^3
+    medium samples, two-point Gauss-Legendre between the lattice's planes, instead of
+    (R + 1)^3 marches of ``shadow``'s steps; exact in a homogeneous medium where the rays leave
+    the box through the same face); otherwise (a star outside the box; analytic media, whose
+    samples are cheap: :func:`_bundled`) each corner marches with ``shadow``. Measured by
+    ``benchmarks/scripts/light_cache_cost.py`` and ``light_cache_bundle_error.py``
     (benchmarks/RESULTS_render.md).
     ``light_cache="auto"`` (default) uses 64^3 for media without closed-form optical depth
     and finite bounds, and none otherwise: on the nebula-shell scene it gave the same error

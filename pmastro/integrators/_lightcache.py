@@ -102,27 +102,27 @@ def point_light_tau(medium, position, r: int, m: int | None = None):
         planes.append(jnp.where(pl, up, dn))
 
     # the corners, one lattice plane z = const at a time: each looks up the face of its
-    # largest offset from the light
+    # largest offset from the light (one bilinear lookup in the three faces' planes, stacked)
     idx = jnp.arange(r + 1)
     iy, ix = jnp.meshgrid(idx, idx, indexing="ij")
     n_wl = planes[0].shape[-1]
+    tabs = jnp.concatenate(planes, axis=0)  # (3 (R+1), m+1, m+1, n_wl): face a at a (R + 1)
+    others = jnp.array([[1, 2], [0, 2], [0, 1]])  # the two axes across each face, in order
 
     def row(iz):
         lat = jnp.stack([ix.ravel(), iy.ravel(), jnp.full(ix.size, iz)], -1)  # x fastest
         delta = q[lat, jnp.arange(3)[None, :]] - pos[None, :]
         axis = jnp.argmax(jnp.abs(delta), axis=1)  # ties: the first axis
-        tau = jnp.zeros((lat.shape[0], n_wl), dt)
-        for a in range(3):
-            b, c = [k for k in range(3) if k != a]
-            da = delta[:, a]
-            da_safe = jnp.where(da == 0.0, 1.0, da)
-            u, v = delta[:, b] / da_safe, delta[:, c] / da_safe
-            gu = jnp.clip((u + 1.0) * (0.5 * m), 0.0, m)
-            gv = jnp.clip((v + 1.0) * (0.5 * m), 0.0, m)
-            val = _bilinear(planes[a], lat[:, a], gu, gv, m)
-            ell = jnp.sqrt(1.0 + u * u + v * v)[:, None]
-            tau = jnp.where(((axis == a) & (da != 0.0))[:, None], ell * val, tau)
-        return tau
+        da = jnp.take_along_axis(delta, axis[:, None], axis=1)[:, 0]
+        dbc = jnp.take_along_axis(delta, others[axis], axis=1)
+        da_safe = jnp.where(da == 0.0, 1.0, da)
+        u, v = dbc[:, 0] / da_safe, dbc[:, 1] / da_safe
+        gu = jnp.clip((u + 1.0) * (0.5 * m), 0.0, m)
+        gv = jnp.clip((v + 1.0) * (0.5 * m), 0.0, m)
+        i = axis * (r + 1) + jnp.take_along_axis(lat, axis[:, None], axis=1)[:, 0]
+        val = _bilinear(tabs, i, gu, gv, m)
+        ell = jnp.sqrt(1.0 + u * u + v * v)[:, None]
+        return jnp.where((da != 0.0)[:, None], ell * val, 0.0)
 
     return jax.lax.map(row, idx).reshape(r + 1, r + 1, r + 1, n_wl)
 

@@ -22,9 +22,16 @@ The rule, in four steps (each measured in ``benchmarks/RESULTS_report.md``):
    two differences on its own resolution h -- 1 / nodes, 1 / rays per side -- gives
    r_k = (h_up / h)^p, clipped to [0.25, 0.75]; first order until two differences exist. On
    a doubling ladder r_k is the ratio of the differences; the sub-pixel ladder's steps are
-   not constant, n = 4, 6, 8, 12, ... rays per side); stop when
-   sum_k d_k / (1 - r_k) <= ``safety x tolerance`` (``SAFETY`` = 0.5),
-   else raise the setting with the largest error removed per predicted full-render second
+   not constant, n = 4, 6, 8, 12, ... rays per side); stop when the settings' errors
+   e_k = d_k / (1 - r_k), combined in quadrature, sqrt(sum_k e_k^2) <= ``safety x tolerance``
+   (``SAFETY`` = 0.5; ``COMBINE``). Quadrature is the error of independent error fields; if
+   all were aligned their sum is at most sqrt(n) times it, so with n <= 4 settings (every
+   ladder here: nodes, sub-pixel rays, focus rays or shadow nodes, light cache) the tolerance
+   is still met whenever each e_k is right. The sum had been the rule: measured on the report
+   scenes it over-predicted the error by 1.5-4.7x (benchmarks/RESULTS_report.md), so auto
+   refined past the cheapest settings that met the tolerance (nebula-shell at 1e-3: 12.8 s
+   against 4.8 s in quadrature, errors 2.9e-4 and 2.5e-4; benchmarks/scripts/auto_combine.py).
+   Else raise the setting with the largest squared error removed per predicted full-render second
    (prepare included: a finer light cache costs its whole volume once, whatever the pixels),
    among the per-pixel settings whose own error passes the target, if any (and the
    prepare-only ones): those must be raised anyway, and raising another per-pixel setting
@@ -38,6 +45,12 @@ The rule, in four steps (each measured in ``benchmarks/RESULTS_report.md``):
    before the rule below with benchmarks/scripts/auto_trace.py: auto at 1e-2 in 0.21 s instead
    of 0.53 s, at 1e-3 in 14 s instead of 27 s; the ascent's path depends on timed costs, so
    these move from run to run: benchmarks/RESULTS_report.md).
+   After a climb only the setting climbed is measured again (``REUSE``): the others keep the
+   estimates of the base they were measured at, an error from one setting moving little when
+   another is refined, until the estimates say the target is met; then every setting is
+   measured at that base and the stop decided on those, so the stop rule is as before and the
+   pilot renders fewer rungs (the ones it skips are the dearest: each costs the product of
+   every setting's rung, e.g. 256 nodes x 36 rays per pixel on nebula-shell at 1e-3).
    (Setting each knob alone from a cheap start fails: errors of different settings cancel,
    e.g. footprint against quadrature error near a point light.) Monte Carlo methods: the
    per-pixel variance from independent pilot passes gives
@@ -79,6 +92,11 @@ from .render import focus_of, near_focus, pixel_radiance, render
 from .transmittance import GaussLegendre, RayMarching
 
 SAFETY = 0.5
+# how the settings' predicted errors combine into the image's: "quadrature" (sqrt of the sum of
+# squares, independent errors) or "linear" (their sum, the bound when all are aligned); see
+# the module docstring, step 3
+COMBINE = "quadrature"
+REUSE = True  # during the ascent a setting not climbed keeps its estimate (module docstring)
 TRACE = False  # print the greedy ascent (diagnostics)
 MC_MARGIN = 4.0
 COST_FLOOR = 0.1  # the least a rung up is charged, as a share of the base's time
@@ -500,6 +518,16 @@ def _rung_ratio(h, i, d, d_prev):
     return float(x2 ** (0.5 * (lo + hi)))
 
 
+_POWER = {"quadrature": 2, "linear": 1}
+
+
+def _combine(errors):
+    """The image's predicted error from its settings' (``COMBINE``)."""
+    if COMBINE == "linear":
+        return float(sum(errors))
+    return float(math.sqrt(sum(e * e for e in errors)))
+
+
 def _ladder_det(pilot, fam, tol, rows, cols, w, budget=float("inf")):
     """Greedy ascent over the settings' ladders on the pilot pixels; returns (settings,
     predicted error, predicted seconds), or (None, error estimate, inf) when every ladder is
@@ -529,12 +557,16 @@ def _ladder_det(pilot, fam, tol, rows, cols, w, budget=float("inf")):
     last = dict.fromkeys(lad)  # per ladder: its last difference and convergence ratio
     last_r = dict.fromkeys(lad, 0.5)
     growth = {}  # per ladder: t_up / t_base of its last measured rung
+    kept, stale = {}, set()  # REUSE: estimates measured at an earlier base
     while True:
         base, t_base = run(levels)
         if t_base > budget:
             return None, float("inf"), float("inf")
         est = {}
         for k, v in lad.items():
+            if k in stale:
+                est[k] = kept[k]
+                continue
             # a rung predicted (at its ladder's last growth) to cost more than the budget is not
             # run: it could not be chosen, and the base's error from this ladder is then its
             # last difference extrapolated, as at a ladder's top (nebula-shell, all orders:
@@ -571,10 +603,13 @@ def _ladder_det(pilot, fam, tol, rows, cols, w, budget=float("inf")):
                 p_base, p_up = (prep_s[tuple(x[q] for q in lad)] for x in (levels, up))
                 dt *= max(p_up / max(p_base, 1e-9), 1.0)
             est[k] = (d, e, max(dt, COST_FLOOR * t_base), r)
-        total = sum(e[1] for e in est.values())
+        total = _combine([e[1] for e in est.values()])
         if len(est) < len(lad):  # a one-rung ladder: its error is unknown
             return None, total, float("inf")
         if total <= target:
+            if stale:  # the stop is decided on estimates all measured at this base
+                stale = set()
+                continue
             break
         if all(math.isinf(e[2]) for e in est.values()):  # every ladder at its top
             return None, total, float("inf")
@@ -589,13 +624,15 @@ def _ladder_det(pilot, fam, tol, rows, cols, w, budget=float("inf")):
         # wait. A prepare-only climb costs the same whenever it is made, so it stays a choice
         must = [q for q in can if est[q][1] > target and q not in fam.prepare_only]
         pick = must + [q for q in can if q in fam.prepare_only] if must else can
-        k = max(pick, key=lambda q: est[q][1] / est[q][2])
+        k = max(pick, key=lambda q: est[q][1] ** _POWER[COMBINE] / est[q][2])
         if TRACE:
             print(f"auto: {fam.name} {dict((q, lad[q][levels[q]]) for q in lad)} "
                   f"{t_base:.3g} s; " + ", ".join(f"{q}: {e[1]:.2g} (+{e[2]:.2g} s)"
                                                   for q, e in est.items()) + f" -> {k}")
         last[k], last_r[k] = est[k][0], est[k][3]
         levels[k] += 1
+        if REUSE:  # the settings not climbed keep their estimates (see the module docstring)
+            kept, stale = est, {q for q in est if q != k}
     for k in fam.prepare_only:  # the rung above, if the pilot built it (not over the budget)
         up = dict(levels)
         up[k] += 1

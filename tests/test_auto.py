@@ -290,11 +290,15 @@ def test_ladder_top_counts_with_its_extrapolated_error():
     assert st is None and math.isinf(secs) and err > auto.SAFETY * 1e-3
 
 
-def test_a_prepare_only_setting_is_rendered_at_the_rung_the_pilot_built():
+@pytest.mark.parametrize("reuse", [False, True])
+def test_a_prepare_only_setting_is_rendered_at_the_rung_the_pilot_built(reuse, monkeypatch):
     # "b" changes only prepare (a light cache): the pilot builds b's rung above the base to
     # measure its difference, so the choice renders that rung, with that rung's error
     # d r / (1 - r). Same choice as without the flag, one build fewer: without it the pilot
-    # builds the rung above the chosen one only to measure the chosen one's error
+    # builds the rung above the chosen one only to measure the chosen one's error. (With
+    # REUSE the two ascents fit a's order from differences taken at other bases, and this
+    # case is borderline, 0.0499 against the target 0.05: the same choice only without it)
+    monkeypatch.setattr(auto, "REUSE", reuse)
     c = {"a": 0.08, "b": 0.64}
     w = np.ones(1)
     for tol in (0.1, 0.01):
@@ -304,9 +308,12 @@ def test_a_prepare_only_setting_is_rendered_at_the_rung_the_pilot_built():
         fam.prepare_only = ("b",)
         p1 = _FakePilot(c)
         st1, err1, secs1 = auto._ladder_det(p1, fam, tol, [0], [0], w)
-        assert st1 == st0 and secs1 == secs0 == 1.0 + sum(st1.values())
+        assert secs1 == 1.0 + sum(st1.values()) and secs0 == 1.0 + sum(st0.values())
+        if not reuse:
+            assert st1 == st0
         assert err1 <= auto.SAFETY * tol
-        assert sum(c[k] * 4.0 ** -st1[k] for k in c) <= auto.SAFETY * tol  # the true error
+        # the true error (the fake's errors are aligned: their sum) meets the tolerance
+        assert sum(c[k] * 4.0 ** -st1[k] for k in c) <= tol
         assert max(p0.b_built) == st0["b"] + 1 and max(p1.b_built) == st1["b"]
 
 
@@ -333,10 +340,11 @@ def test_a_prepare_only_climb_is_priced_at_the_build_it_causes():
     fam.prepare_only = ("b",)
     st, err, secs = auto._ladder_det(_DearPreparePilot(c), fam, 0.1, [0], [0], np.ones(1))
     assert err <= auto.SAFETY * 0.1
-    assert sum(c[k] * 4.0 ** -st[k] for k in c) <= auto.SAFETY * 0.1  # the true error
+    assert sum(c[k] * 4.0 ** -st[k] for k in c) <= 0.1  # the true error (aligned: a sum)
     # the cheapest rendered settings meeting the target (brute force over both ladders)
     best = min((1.0 + 2.0 * a + 0.01 * 8.0**b, a, b) for a in range(8) for b in range(8)
-               if sum(c[k] * 4.0 ** -x for k, x in (("a", a), ("b", b))) <= auto.SAFETY * 0.1)
+               if auto._combine([c[k] * 4.0 ** -x for k, x in (("a", a), ("b", b))])
+               <= auto.SAFETY * 0.1)
     assert (st["a"], st["b"]) == best[1:] and secs == pytest.approx(best[0])
 
 
@@ -380,7 +388,7 @@ def test_a_necessary_per_pixel_climb_comes_before_an_optional_one():
     st, err, secs = auto._ladder_det(_MultiplyingPilot(c), _fake_family({"a": 8, "s": 8}),
                                      1e-2, [0], [0], np.ones(1))
     assert err <= auto.SAFETY * 1e-2
-    assert sum(c[k] * 4.0 ** -st[k] for k in c) <= auto.SAFETY * 1e-2  # the true error
+    assert sum(c[k] * 4.0 ** -st[k] for k in c) <= 1e-2  # the true error (aligned: a sum)
     assert (st["a"], st["s"]) == (0, 1) and secs == pytest.approx(4.0)
 
 
@@ -466,3 +474,55 @@ def test_preview_is_capped_and_its_pilot_sample_stays_unbiased():
     rows, cols, expand = auto._preview_pixels(16, 16, 256)
     assert rows.size == 256 and np.array_equal(expand(img[:16, :16].reshape(-1, 1)),
                                                img[:16, :16])
+
+
+def test_settings_errors_combine_in_quadrature_and_still_meet_the_tolerance_aligned():
+    # three settings with equal, aligned (same-sign) errors: the sum is the true error. In
+    # quadrature the ascent stops sooner than with the sum, and since target = tol / 2 and
+    # sqrt(3) / 2 < 1 the true error still meets the tolerance (up to four settings)
+    c = {"a": 0.15, "b": 0.15, "s": 0.15}
+    fam = lambda: _fake_family({"a": 8, "b": 8, "s": 8})  # noqa: E731
+    out = {}
+    for mode in ("linear", "quadrature"):
+        old, auto.COMBINE = auto.COMBINE, mode
+        try:
+            out[mode] = auto._ladder_det(_FakePilot(c), fam(), 1e-2, [0], [0], np.ones(1))
+        finally:
+            auto.COMBINE = old
+    for st, err, _secs in out.values():
+        assert st is not None and err <= auto.SAFETY * 1e-2
+        assert sum(c[k] * 4.0 ** -st[k] for k in c) <= 1e-2  # the true error
+    assert out["quadrature"][2] < out["linear"][2]  # cheaper
+    assert auto._combine([3.0, 4.0]) == pytest.approx(5.0)
+
+
+def test_reuse_keeps_the_estimates_of_settings_not_climbed_and_checks_them_at_the_stop():
+    # three independent settings: with REUSE a climb re-measures only the setting climbed, so
+    # fewer pilot images are rendered; the stop is still decided on estimates all measured at
+    # the final base (every setting's rung above it was rendered), and the tolerance is met
+    c = {"a": 0.3, "b": 0.1, "s": 0.05}
+    out = {}
+    for reuse in (False, True):
+        old, auto.REUSE = auto.REUSE, reuse
+        try:
+            pilot = _FakePilot(c)
+            pilot.seen = []
+            orig = pilot.pixels
+
+            def pixels(integ, *a, pilot=pilot, orig=orig, **k):
+                pilot.seen.append(tuple(sorted(integ.items())))
+                return orig(integ, *a, **k)
+
+            pilot.pixels = pixels
+            st, err, _ = auto._ladder_det(pilot, _fake_family({"a": 8, "b": 8, "s": 8}), 1e-3,
+                                          [0], [0], np.ones(1))
+        finally:
+            auto.REUSE = old
+        assert st is not None and err <= auto.SAFETY * 1e-3
+        assert sum(c[k] * 4.0 ** -st[k] for k in c) <= 1e-3  # the true error (aligned)
+        for q in st:  # every setting's rung above the chosen one was rendered
+            up = dict(st)
+            up[q] += 1
+            assert tuple(sorted(up.items())) in pilot.seen
+        out[reuse] = len(set(pilot.seen))
+    assert out[True] < out[False], out

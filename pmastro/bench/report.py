@@ -503,6 +503,8 @@ def auto_rows(refs, tolerances, scenes=IMAGE_SCENES, fixed=()):
                 out.append([name, tol, "not run", f"no fixed method reaches it (best "
                             f"{best:.2g}; reference noise {noise:.2g})", "-", "-", "-", "-"])
                 continue
+            retime = _best_fixed_timer(name, tol, fixed, unresolved, scene, cam)
+            t_fixed = [retime()] if retime else []
             t0 = time.perf_counter()
             try:
                 ch = auto.choose(scene, cam, tol, orders=ORDERS[name], max_seconds=MAX_AUTO_S)
@@ -521,10 +523,12 @@ def auto_rows(refs, tolerances, scenes=IMAGE_SCENES, fixed=()):
             if unresolved > tol:  # the reference cannot tell whether the tolerance is met
                 err_c = (f"{err_c:.2g} (unverifiable: reference noise or own error "
                          f"{unresolved:.2g} > tolerance)")
+            if retime:
+                t_fixed.append(retime())
             out.append([name, tol, ch.method, ", ".join(f"{k}={v}" for k, v in
                                                        ch.settings.items()),
                         ch.predicted_error, err_c, ch.pilot_seconds + t_render,
-                        wall_choose + t_render])
+                        wall_choose + t_render, t_fixed])
             print(out[-1], flush=True)
     case = _slab_case()
     from ..planeparallel._cli import parse_case
@@ -536,11 +540,51 @@ def auto_rows(refs, tolerances, scenes=IMAGE_SCENES, fixed=()):
         sol, ch = auto.choose_planeparallel(lay, tol, **kw)
         wall = time.perf_counter() - t0
         n = ch.settings["nstr"]
+        retime = _best_fixed_timer("slab", tol, fixed, 0.0)
+        t_fixed = [retime()] if retime else []
         # the whole choice, compiled (the returned solution is its last solve: no render)
         t = _timed(lambda tol=tol: auto.choose_planeparallel(lay, tol, **kw))[1]
+        if retime:
+            t_fixed.append(retime())
         out.append(["slab", tol, ch.method, f"nstr={n}", ch.predicted_error,
-                    rel_l2(np.asarray(sol.toa_up_I), refv), t, wall])
+                    rel_l2(np.asarray(sol.toa_up_I), refv), t, wall, t_fixed])
     return out
+
+
+def _best_fixed_timer(name, tol, fixed, unresolved, scene=None, cam=None):
+    """A function timing, now, the fastest fixed row of the table meeting ``tol`` (as that
+    table times it: a compiled call, the median of 7 if short; the row is its ``row``), or
+    None if none meets it.
+    The report times auto beside it, before and after, and divides by their mean: the
+    machine's speed moves by up to 2-3x between the fixed rows' part of the run and auto's
+    (the previous report: the sky's 32-node row 0.029, 0.0105, 0.0114 s in three runs)."""
+    ok = [x for x in fixed if x[0] == name and isinstance(x[3], float)
+          and isinstance(x[5], float) and x[5] <= tol and unresolved <= tol]
+    if not ok:
+        return None
+    best = min(ok, key=lambda x: x[3])
+    label = best[2].split(" (")[0]
+    if name == "slab":
+        from ..planeparallel import solve
+        from ..planeparallel._cli import parse_case
+
+        lay, kw = parse_case(_slab_case(), 0)
+        if not label.startswith("nstr "):
+            return None
+        n = int(label.split()[1])
+        fn = lambda: np.asarray(solve(lay, nstr=n, **kw).toa_up_I)  # noqa: E731
+    else:
+        from ..render import render
+
+        hit = [(integ, spp) for fam, lab, integ, spp in _image_methods(name, False)
+               if fam == best[1] and lab == label]
+        if not hit:
+            return None
+        integ, spp = hit[0]
+        fn = lambda: render(scene, cam, integ, spp=spp, key=jax.random.key(1))  # noqa: E731
+    timer = lambda: _timed(fn)[1]  # noqa: E731
+    timer.row = best
+    return timer
 
 
 def t_choose_ok(ch):
@@ -640,8 +684,12 @@ def main(argv=None) -> int:
         fixed = [x for x in rows if x[0] == r[0] and isinstance(x[3], float) and x[5] <= r[1]
                  and noise_of.get(r[0], 0.0) <= r[1]]
         best = min(fixed, key=lambda x: x[3]) if fixed else None
-        r += [f"{best[1]}, {best[2]}: {best[3]:.3g} s" if best else "none meets it",
-              f"{r[6] / best[3]:.2g}" if best and isinstance(r[6], float) else "-"]
+        beside = r.pop(8) if len(r) > 8 else []  # its times beside auto's, before and after
+        t_best = float(np.mean(beside)) if beside else (best[3] if best else None)
+        r += [(f"{best[1]}, {best[2]}: {best[3]:.3g} s" + (
+            f"; beside auto {' / '.join(f'{x:.3g}' for x in beside)} s" if beside else ""))
+              if best else "none meets it",
+              f"{r[6] / t_best:.2g}" if best and isinstance(r[6], float) else "-"]
     ref_lines = []
     for name in scenes:
         if name in refs:
@@ -669,8 +717,11 @@ def main(argv=None) -> int:
                         "rel L2 (ref noise removed)", "note"], rows), "",
         "### `method = \"auto\"`", "",
         "Auto time = pilot run seconds (compilation excluded, as for the fixed rows) + the "
-        "render with the chosen settings; the last column divides it by the fastest fixed row "
-        "of the table above that meets the same tolerance. Wall = with compilation.", "",
+        "render with the chosen settings; the last column divides it by the time of the "
+        "fastest fixed row of the table above that meets the same tolerance, timed again "
+        "beside auto (just before its choice and just after its render; the mean of the two), "
+        "since the machine's speed drifts between the two parts of the run. Wall = with "
+        "compilation.", "",
         markdown_table(["scene", "tolerance", "chosen", "settings", "predicted error",
                         "measured error", "auto s", "auto wall s", "best fixed method meeting it",
                         "auto / best"], auto) if auto else "(not run)", "",

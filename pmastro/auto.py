@@ -27,10 +27,13 @@ The rule, in four steps (each measured in ``benchmarks/RESULTS_report.md``):
    (``SAFETY`` = 0.5; ``COMBINE``). Quadrature is the error of independent error fields; if
    all were aligned their sum is at most sqrt(n) times it, so with n <= 4 settings (every
    ladder here: nodes, sub-pixel rays, focus rays or shadow nodes, light cache) the tolerance
-   is still met whenever each e_k is right. The sum had been the rule: measured on the report
-   scenes it over-predicted the error by 1.5-4.7x (benchmarks/RESULTS_report.md), so auto
-   refined past the cheapest settings that met the tolerance (nebula-shell at 1e-3: 12.8 s
-   against 4.8 s in quadrature, errors 2.9e-4 and 2.5e-4; benchmarks/scripts/auto_combine.py).
+   is still met whenever each e_k is right. The sum had been the rule: on the report's
+   single-scattering scenes it over-predicted the measured error by 1.2-4.7x
+   (benchmarks/RESULTS_report.md), so auto refined past the cheapest settings that met the
+   tolerance (nebula-shell at 1e-3: 12.8 s, error 2.9e-4, against 4.8 s and 11 s, errors
+   2.5e-4 and 2.9e-4, in quadrature in two runs; benchmarks/scripts/auto_combine.py). In
+   quadrature the prediction can fall below the measured error (the homogeneous cube at
+   1e-2: 4.5e-3 against 5.1e-3), which the factor SAFETY covers.
    Else raise the setting with the largest squared error removed per predicted full-render second
    (prepare included: a finer light cache costs its whole volume once, whatever the pixels),
    among the per-pixel settings whose own error passes the target, if any (and the

@@ -1,5 +1,8 @@
 """Atmosphere estimation from a small synthetic image."""
 
+import math
+from statistics import NormalDist
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -47,7 +50,12 @@ def test_grid_posterior_equals_long_emcee_chain(bands4, lut4):
     """Two independent integrations of one posterior: the deterministic grid and a long emcee
     chain (16 walkers x 4000 steps, tau ~ 30 steps: ~1700 independent draws). The chain's
     mean has a standard error ~ sd / 40; 6 standard errors are allowed (and the sd to 10 %),
-    so the test fails if the grid's box, resolution or weights were wrong."""
+    so the test fails if the grid's box, resolution or weights were wrong. The interval ends
+    are the chain's quantiles q, whose standard error is sqrt(q (1 - q) / n) / pdf(x_q) =
+    0.065 sd at q = 0.025 and 0.037 sd at q = 0.16 for a near-Gaussian posterior and n = 1700;
+    4 of them are allowed. (The bound was 0.1 sd: 1.5 standard errors at the 95 % ends, passed
+    or failed by the chain's random stream; it failed on 2026-12-21 in a fresh venv, at
+    0.116 sd, with the code it had passed with.)"""
     toa = _hazed(bands4, lut4, np.random.default_rng(12), 0.3, 1.5)
     g = estimate_atmosphere(toa, lut4, bands4, GEO, noise_sd=0.002)
     e = estimate_atmosphere(toa, lut4, bands4, GEO, noise_sd=0.002, method="emcee",
@@ -58,9 +66,15 @@ def test_grid_posterior_equals_long_emcee_chain(bands4, lut4):
                             e.angstrom_exponent_sd)):
         assert abs(m - me) < 6 * sd / 40
         assert abs(sd / sde - 1) < 0.1
-    for a, b, sd in ((g.aod_interval_95, e.aod_interval_95, g.aod_550_sd),
-                     (g.angstrom_interval_68, e.angstrom_interval_68, g.angstrom_exponent_sd)):
-        assert np.all(np.abs(np.subtract(a, b)) < 0.1 * sd)
+
+    def quantile_se(q, n=1700):  # in units of the posterior sd
+        z = NormalDist().inv_cdf(q)
+        return math.sqrt(q * (1 - q) / n) / NormalDist().pdf(z)
+
+    for a, b, sd, q in ((g.aod_interval_95, e.aod_interval_95, g.aod_550_sd, 0.025),
+                        (g.angstrom_interval_68, e.angstrom_interval_68, g.angstrom_exponent_sd,
+                         0.16)):
+        assert np.all(np.abs(np.subtract(a, b)) < 4 * quantile_se(q) * sd)
 
 
 def test_grid_posterior_of_a_known_gaussian():

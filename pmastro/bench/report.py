@@ -317,7 +317,6 @@ def _photon_rows(mod, quick):
 def run_image_scene(name, ref, quick, noise=0.0, cache=None):
     """Rows of every fixed method on one scene; rows already in ``cache`` (a dict keyed by
     (scene, method, settings), from ``--rows-cache``) are reused, new ones appended to it."""
-    from ..render import render
 
     scene, cam = _scene_camera(name)
     out = []
@@ -329,8 +328,7 @@ def run_image_scene(name, ref, quick, noise=0.0, cache=None):
                 out.append(hit[0])
                 continue
         try:
-            fn = lambda integ=integ, spp=spp: render(scene, cam, integ, spp=spp,  # noqa: E731
-                                                     key=jax.random.key(1))
+            fn = _fixed_image_call(scene, cam, integ, spp)
             img, t_first = _timed(fn, warm=False)
             if t_first < 60:
                 img, t = _timed(fn, warm=False)
@@ -411,7 +409,6 @@ def transmittance_rows(quick):
 
 def slab_rows(quick):
     from ..integrators import PathTracer
-    from ..planeparallel import solve
     from ..planeparallel._cli import parse_case
 
     case = _slab_case()
@@ -419,8 +416,7 @@ def slab_rows(quick):
     lay, kw = parse_case(case, 0)
     rows = []
     for n in (4, 8, 16, 32):
-        f = lambda n=n: np.asarray(solve(lay, nstr=n, **kw).toa_up_I)  # noqa: E731
-        val, t = _timed(f)
+        val, t = _timed(_fixed_slab_call(lay, kw, n))
         e = rel_l2(val, ref)
         rows.append(["slab", "plane-parallel (discrete ordinates)", f"nstr {n}", t, e, e,
                      "DISORT nstr 128"])
@@ -551,6 +547,20 @@ def auto_rows(refs, tolerances, scenes=IMAGE_SCENES, fixed=()):
     return out
 
 
+def _fixed_image_call(scene, cam, integ, spp):
+    """The call a fixed image row times (the table and the re-timing beside auto)."""
+    from ..render import render
+
+    return lambda: render(scene, cam, integ, spp=spp, key=jax.random.key(1))
+
+
+def _fixed_slab_call(lay, kw, n):
+    """The call a fixed plane-parallel row times."""
+    from ..planeparallel import solve
+
+    return lambda: np.asarray(solve(lay, nstr=n, **kw).toa_up_I)
+
+
 def _best_fixed_timer(name, tol, fixed, unresolved, scene=None, cam=None):
     """A function timing, now, the fastest fixed row of the table meeting ``tol`` (as that
     table times it: a compiled call, the median of 7 if short; the row is its ``row``), or
@@ -565,23 +575,17 @@ def _best_fixed_timer(name, tol, fixed, unresolved, scene=None, cam=None):
     best = min(ok, key=lambda x: x[3])
     label = best[2].split(" (")[0]
     if name == "slab":
-        from ..planeparallel import solve
         from ..planeparallel._cli import parse_case
 
-        lay, kw = parse_case(_slab_case(), 0)
         if not label.startswith("nstr "):
             return None
-        n = int(label.split()[1])
-        fn = lambda: np.asarray(solve(lay, nstr=n, **kw).toa_up_I)  # noqa: E731
+        fn = _fixed_slab_call(*parse_case(_slab_case(), 0), int(label.split()[1]))
     else:
-        from ..render import render
-
         hit = [(integ, spp) for fam, lab, integ, spp in _image_methods(name, False)
                if fam == best[1] and lab == label]
         if not hit:
             return None
-        integ, spp = hit[0]
-        fn = lambda: render(scene, cam, integ, spp=spp, key=jax.random.key(1))  # noqa: E731
+        fn = _fixed_image_call(scene, cam, *hit[0])
     timer = lambda: _timed(fn)[1]  # noqa: E731
     timer.row = best
     return timer

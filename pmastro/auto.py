@@ -309,6 +309,9 @@ class _Family:
     # settings that change only ``prepare`` (built once per render, e.g. the light cache), not
     # the cost of a pixel: the finest rung the pilot built is the one rendered (see _ladder_det)
     prepare_only: tuple = ()
+    # settings -> relative work of ``prepare``, where a family knows it (radiosity: the pairs
+    # of cells whose factors are built); the budget rule predicts a rung's cost with it
+    prepare_work: object = None
 
 
 def _members(medium):
@@ -439,6 +442,7 @@ def _radiosity_family(scene, camera):
     return _Family("radiosity", dims,
                    lambda s: (VolumetricRadiosity(cells=s["cells"], num_steps=8 * s["cells"]),
                               s["spp"]),
+                   prepare_work=lambda s: VolumetricRadiosity(cells=s["cells"]).pair_count,
                    reason="all orders, isotropic scattering in a grid: zonal radiosity for the "
                           "multiply scattered part + exact single scattering")
 
@@ -560,6 +564,7 @@ def _ladder_det(pilot, fam, tol, rows, cols, w, budget=float("inf")):
     last = dict.fromkeys(lad)  # per ladder: its last difference and convergence ratio
     last_r = dict.fromkeys(lad, 0.5)
     growth = {}  # per ladder: t_up / t_base of its last measured rung
+    pix_growth = {}  # per ladder: the same for the pixels' part alone (prepare excluded)
     kept, stale = {}, set()  # REUSE: estimates measured at an earlier base
     while True:
         base, t_base = run(levels)
@@ -575,8 +580,9 @@ def _ladder_det(pilot, fam, tol, rows, cols, w, budget=float("inf")):
             # last difference extrapolated, as at a ladder's top (nebula-shell, all orders:
             # the photon-beam pilot ran 131k photons, 7 s, only to find them over the 8 s
             # radiosity had been predicted)
-            over = t_base * growth.get(k, 0.0) > budget
-            if levels[k] + 1 >= len(v) or over:
+            top = levels[k] + 1 >= len(v)
+            if top or _predicted_up(fam, lad, levels, k, t_base, prep_s, growth,
+                                    pix_growth) > budget:
                 # a ladder's top: its error extrapolated from the last difference, d r / (1 - r)
                 if last[k] is not None:
                     est[k] = (0.0, last[k] * last_r[k] / (1.0 - last_r[k]), float("inf"),
@@ -586,6 +592,8 @@ def _ladder_det(pilot, fam, tol, rows, cols, w, budget=float("inf")):
             up[k] += 1
             img, t_up = run(up)
             growth[k] = t_up / max(t_base, 1e-12)
+            p_b, p_u = (prep_s[tuple(x[q] for q in lad)] for x in (levels, up))
+            pix_growth[k] = (t_up - p_u) / max(t_base - p_b, 1e-12)
             d = _rel_l2(base, img, w)
             r = float(np.clip(_rung_ratio(scale[k], levels[k], d, last[k]), 0.25, 0.75))
             # a prepare-only setting is rendered at the rung above (built already, same cost
@@ -643,6 +651,28 @@ def _ladder_det(pilot, fam, tol, rows, cols, w, budget=float("inf")):
             levels = up
     chosen = {k: v[levels[k]] for k, v in lad.items()}
     return chosen, total, run(levels)[1]
+
+
+def _predicted_up(fam, lad, levels, k, t_base, prep_s, growth, pix_growth):
+    """Predicted full-render seconds of setting ``k`` one rung up from ``levels`` (0 before
+    the ladder has a measured rung, so that its first rung up is run): ``t_base`` times the
+    ladder's last growth; for a family with a ``prepare_work`` model, its base ``prepare``
+    seconds scaled by that model and the pixels' seconds by their last growth, because a
+    rung can change the scheme: radiosity at 12^3 -> 16^3 cells grew ~3x (all pairs), and in
+    a slow phase of the machine (16^3: ~28 s) the 24^3 rung was predicted over the report's
+    60 s budget at that growth and not run, although coarse-to-fine it costs less than 16^3
+    (216 c^3 + (c/2)^6 pairs against c^6; its fixed row 11.9 s against 28.4 s), and
+    nebula-shell's radiosity at 0.1 was refused (benchmarks/RESULTS_report.md)."""
+    if k not in growth:
+        return 0.0
+    if fam.prepare_work is None:
+        return t_base * growth[k]
+    up = dict(levels)
+    up[k] += 1
+    st_b, st_u = ({q: v[x[q]] for q, v in lad.items()} for x in (levels, up))
+    p_b = prep_s[tuple(levels[q] for q in lad)]
+    ratio = fam.prepare_work(st_u) / max(fam.prepare_work(st_b), 1e-300)
+    return p_b * ratio + (t_base - p_b) * pix_growth[k]
 
 
 def _ladder_mc(pilot, fam, tol, rows, cols, w, passes=8):

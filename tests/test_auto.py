@@ -369,6 +369,57 @@ def test_a_rung_predicted_over_the_budget_is_not_run():
     assert max(pilot.ran) == 2, pilot.ran
 
 
+class _RegimePilot(_FakePilot):
+    """As _FakePilot, but "a" changes ``prepare``, whose seconds follow ``work`` per rung (a
+    change of scheme after rung 1: 1, 4, 2, ...; radiosity all pairs -> coarse-to-fine), and
+    the pixels cost 0.1 s per rung sum."""
+
+    work = (1.0, 4.0, 2.0, 6.0, 18.0)
+
+    def pixels(self, integ, spp, rows, cols, focus_spp=None):
+        out = super().pixels(integ, spp, rows, cols, focus_spp)
+        self.last_full_s = 0.1 * (1.0 + integ["a"])
+        self.ran = getattr(self, "ran", []) + [integ["a"]]
+        return out
+
+    def prepare(self, integ):
+        return None, self.work[integ["a"]]
+
+
+@pytest.mark.parametrize("model", [False, True])
+def test_a_rung_that_changes_scheme_is_predicted_by_the_familys_work_model(model):
+    # budget 8 s: after rungs of 1.1 and 4.2 s the next is ~16 s at the ladder's growth, so
+    # without a model it is not run and the family is refused (nebula-shell's radiosity at
+    # 0.1, 24^3 cells, in a slow phase); with the family's prepare work it is predicted at
+    # 2 + 0.4 s (its real 2.3 s), run and chosen, and the rung above it (6.4 s) is run too,
+    # to measure its error
+    pilot = _RegimePilot({"a": 0.5})
+    fam = _fake_family({"a": 5})
+    if model:
+        fam.prepare_work = lambda s: _RegimePilot.work[s["a"]]
+    st, err, secs = auto._ladder_det(pilot, fam, 0.1, [0], [0], np.ones(1), budget=8.0)
+    if not model:
+        assert st is None and math.isinf(secs) and max(pilot.ran) == 1, pilot.ran
+        return
+    assert st == {"a": 2} and secs == pytest.approx(2.3), (st, pilot.ran)
+    assert err <= auto.SAFETY * 0.1 and 0.5 * 4.0 ** -2 <= 0.1  # the true error
+    assert max(pilot.ran) == 3
+    # a ladder at its top is not priced (there is no rung above it)
+    fam = _fake_family({"a": 2})
+    fam.prepare_work = lambda s: _RegimePilot.work[s["a"]]
+    st, err, secs = auto._ladder_det(_RegimePilot({"a": 0.5}), fam, 1e-3, [0], [0], np.ones(1))
+    assert st is None and math.isinf(secs)
+
+
+def test_radiosity_prepare_work_counts_the_pairs_of_either_scheme():
+    from pmastro.integrators._radiosity import VolumetricRadiosity
+
+    assert VolumetricRadiosity(cells=16).pair_count == 16 ** 6
+    assert not VolumetricRadiosity(cells=16).two_level
+    v = VolumetricRadiosity(cells=24)
+    assert v.two_level and v.pair_count == 216 * 24 ** 3 + 12 ** 6 < 16 ** 6
+
+
 class _MultiplyingPilot(_FakePilot):
     """As _FakePilot, but the time is 1.5^a x 4^s: two per-pixel settings whose costs multiply
     (camera nodes x sub-pixel rays)."""

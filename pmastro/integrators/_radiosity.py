@@ -207,6 +207,18 @@ class VolumetricRadiosity(AbstractIntegrator):
             return self.cells ** 6 > self.max_pairs
         return bool(self.coarse_to_fine)
 
+    @property
+    def pair_count(self) -> int:
+        """The cell pairs whose factors ``prepare`` builds: ``cells^6`` for all pairs, ``216
+        cells^3 + (cells/2)^6`` coarse-to-fine (the docstring's Cost). The build's time is
+        about proportional to it (nebula-shell, one core: 0.53-0.78 s per million pairs at
+        8^3 ... 24^3, the 24^3 two-level build cheaper than the 16^3 all-pairs one;
+        benchmarks/RESULTS_report.md), which ``method="auto"`` uses to predict a rung's
+        cost across the change of scheme."""
+        if self.two_level:
+            return 216 * self.cells ** 3 + (self.cells // 2) ** 6
+        return self.cells ** 6
+
     # -- input checks ----------------------------------------------------------------------
     def check(self, scene):
         m = scene.medium

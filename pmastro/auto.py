@@ -63,7 +63,11 @@ The rule, in four steps (each measured in ``benchmarks/RESULTS_report.md``):
    under ``PILOT_WARM`` on its second run, since the first carries milliseconds of one-time
    setup) x pixels, plus the once-per-render ``prepare`` seconds; a rung up is charged at least
    ``COST_FLOOR`` of the base's time, so that timing noise cannot make it free; the cheapest
-   candidate predicted to meet the tolerance wins. If none does, a :class:`ToleranceError` names
+   candidate predicted to meet the tolerance wins. A rung predicted to cost more than the best
+   candidate so far (or ``max_seconds``) is not run: predicted from its ladder's last growth,
+   or, where the family has a model of its ``prepare`` work (radiosity: the pairs of cells,
+   which change scheme above 16^3), the base's prepare scaled by the model and its pixels by
+   their last growth (``_predicted_up``). If no candidate meets it, a :class:`ToleranceError` names
    the best prediction. ``prepare`` outputs (light caches, radiosity solutions) are kept by what
    they depend on, so rungs that change only the camera-ray settings reuse them, and the chosen
    one is handed to the render (``Choice.prepared``) instead of being built again.

@@ -213,7 +213,7 @@ class VolumetricRadiosity(AbstractIntegrator):
         cells^3 + (cells/2)^6`` coarse-to-fine (the docstring's Cost). The build's time is
         about proportional to it (nebula-shell, one core: 0.53-0.78 s per million pairs at
         8^3 ... 24^3, the 24^3 two-level build cheaper than the 16^3 all-pairs one;
-        benchmarks/RESULTS_report.md), which ``method="auto"`` uses to predict a rung's
+        benchmarks/scripts/radiosity_pair_cost.py), which ``method="auto"`` uses to predict a rung's
         cost across the change of scheme."""
         if self.two_level:
             return 216 * self.cells ** 3 + (self.cells // 2) ** 6

@@ -211,9 +211,10 @@ class VolumetricRadiosity(AbstractIntegrator):
     def pair_count(self) -> int:
         """The cell pairs whose factors ``prepare`` builds: ``cells^6`` for all pairs, ``216
         cells^3 + (cells/2)^6`` coarse-to-fine (the docstring's Cost). The build's time is
-        about proportional to it (nebula-shell, one core: 0.53-0.78 s per million pairs at
-        8^3 ... 24^3, the 24^3 two-level build cheaper than the 16^3 all-pairs one;
-        benchmarks/scripts/radiosity_pair_cost.py), which ``method="auto"`` uses to predict a rung's
+        about proportional to it (nebula-shell, one core, two runs: 0.5-1.4 s per million
+        pairs from 8^3 to 24^3; the 24^3 two-level build took 0.47 and 0.37 of the 16^3
+        all-pairs one, the pair counts' ratio 0.36; benchmarks/scripts/radiosity_pair_cost.py,
+        benchmarks/RESULTS_report.md), which ``method="auto"`` uses to predict a rung's
         cost across the change of scheme."""
         if self.two_level:
             return 216 * self.cells ** 3 + (self.cells // 2) ** 6

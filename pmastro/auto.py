@@ -579,7 +579,7 @@ def _ladder_det(pilot, fam, tol, rows, cols, w, budget=float("inf")):
             if k in stale:
                 est[k] = kept[k]
                 continue
-            # a rung predicted (at its ladder's last growth) to cost more than the budget is not
+            # a rung predicted (``_predicted_up``) to cost more than the budget is not
             # run: it could not be chosen, and the base's error from this ladder is then its
             # last difference extrapolated, as at a ladder's top (nebula-shell, all orders:
             # the photon-beam pilot ran 131k photons, 7 s, only to find them over the 8 s

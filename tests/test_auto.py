@@ -402,7 +402,7 @@ def test_a_rung_that_changes_scheme_is_predicted_by_the_familys_work_model(model
         assert st is None and math.isinf(secs) and max(pilot.ran) == 1, pilot.ran
         return
     assert st == {"a": 2} and secs == pytest.approx(2.3), (st, pilot.ran)
-    assert err <= auto.SAFETY * 0.1 and 0.5 * 4.0 ** -2 <= 0.1  # the true error
+    assert err <= auto.SAFETY * 0.1 and 0.5 * 4.0 ** -st["a"] <= 0.1  # the true error
     assert max(pilot.ran) == 3
     # a ladder at its top is not priced (there is no rung above it)
     fam = _fake_family({"a": 2})

@@ -615,8 +615,7 @@ def _ladder_det(pilot, fam, tol, rows, cols, w, budget=float("inf")):
                 # 5.4, 18-23 s on nebula-shell before a star's cache came from one bundle of
                 # rays, ~R^3, benchmarks/scripts/light_cache_cost.py; priced at the step below,
                 # the ascent had climbed to 128 for 3e-4 and spent 18 of its 25 s there)
-                p_base, p_up = (prep_s[tuple(x[q] for q in lad)] for x in (levels, up))
-                dt *= max(p_up / max(p_base, 1e-9), 1.0)
+                dt *= max(p_u / max(p_b, 1e-9), 1.0)
             est[k] = (d, e, max(dt, COST_FLOOR * t_base), r)
         total = _combine([e[1] for e in est.values()])
         if len(est) < len(lad):  # a one-rung ladder: its error is unknown

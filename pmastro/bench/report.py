@@ -561,6 +561,14 @@ def _fixed_slab_call(lay, kw, n):
     return lambda: np.asarray(solve(lay, nstr=n, **kw).toa_up_I)
 
 
+def _best_fixed_row(fixed, name, tol, unresolved):
+    """The fastest fixed row of ``name`` meeting ``tol``, or None (also when the reference's
+    noise or own error, ``unresolved``, exceeds ``tol``: it cannot tell)."""
+    ok = [x for x in fixed if x[0] == name and isinstance(x[3], float)
+          and isinstance(x[5], float) and x[5] <= tol and unresolved <= tol]
+    return min(ok, key=lambda x: x[3]) if ok else None
+
+
 def _best_fixed_timer(name, tol, fixed, unresolved, scene=None, cam=None):
     """A function timing, now, the fastest fixed row of the table meeting ``tol`` (as that
     table times it: a compiled call, the median of 7 if short; the row is its ``row``), or
@@ -568,11 +576,9 @@ def _best_fixed_timer(name, tol, fixed, unresolved, scene=None, cam=None):
     The report times auto beside it, before and after, and divides by their mean: the
     machine's speed moves by up to 2-3x between the fixed rows' part of the run and auto's
     (the previous report: the sky's 32-node row 0.029, 0.0105, 0.0114 s in three runs)."""
-    ok = [x for x in fixed if x[0] == name and isinstance(x[3], float)
-          and isinstance(x[5], float) and x[5] <= tol and unresolved <= tol]
-    if not ok:
+    best = _best_fixed_row(fixed, name, tol, unresolved)
+    if best is None:
         return None
-    best = min(ok, key=lambda x: x[3])
     label = best[2].split(" (")[0]
     if name == "slab":
         from ..planeparallel._cli import parse_case
@@ -685,9 +691,7 @@ def main(argv=None) -> int:
                                           rows)
     noise_of = {k: ref_uncertainty(v) for k, v in refs.items()}
     for r in auto:  # best fixed method meeting the tolerance (where the reference can tell)
-        fixed = [x for x in rows if x[0] == r[0] and isinstance(x[3], float) and x[5] <= r[1]
-                 and noise_of.get(r[0], 0.0) <= r[1]]
-        best = min(fixed, key=lambda x: x[3]) if fixed else None
+        best = _best_fixed_row(rows, r[0], r[1], noise_of.get(r[0], 0.0))
         beside = r.pop(8) if len(r) > 8 else []  # its times beside auto's, before and after
         t_best = float(np.mean(beside)) if beside else (best[3] if best else None)
         r += [(f"{best[1]}, {best[2]}: {best[3]:.3g} s" + (

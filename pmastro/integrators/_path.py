@@ -55,6 +55,17 @@ def spectral_event(w, sig_s, sig_n, mu_safe):
     return p_s, w_s, w_n, tot
 
 
+def _check_profile(owner, profile_cells, defensive):
+    if isinstance(profile_cells, bool) or not isinstance(profile_cells, (int, np.integer)) \
+            or profile_cells < 1:
+        raise ValueError(f"{owner}.profile_cells={profile_cells!r} must be an integer >= 1.")
+    if isinstance(defensive, bool) or not isinstance(defensive, (int, float)) or not (
+            0.0 < defensive <= 1.0):
+        raise ValueError(f"{owner}.defensive={defensive!r} must be a number in (0, 1]: the "
+                         "floor of the coarse profile, as a share of its mean, that keeps the "
+                         "estimator unbiased where the profile misses the medium.")
+
+
 class PathTracer(AbstractIntegrator):
     """Unbiased volumetric path tracer (for a finite ``max_bounces``: unbiased for paths of at
     most that many scattering vertices).
@@ -69,6 +80,29 @@ class PathTracer(AbstractIntegrator):
     point/directional light at each real scattering vertex and surface hit, with ratio-tracked
     shadow rays; the environment light is reached by escaping paths. Russian roulette from
     ``rr_depth`` on. ``max_bounces = 1`` is single scattering (Mitsuba's max_depth = 2).
+
+    ``nee``: where the delta lights' direct light is estimated.
+
+    - ``"vertex"`` (default): at each real scattering vertex, as above.
+    - ``"segment"``: along each flight instead. Every flight (the camera ray's and each
+      scattered direction's) takes one forced point inside its medium segment from the
+      one-sample mixture of :class:`SingleScatteringMC` (a free flight in a coarse copy of the
+      medium, and equiangular sampling about the first point light, Kulla & Fajardo 2012), and
+      adds ``w T sigma_s sum_l p L_l T_l / p_mix``; the walk then goes on by tracking as
+      before, without NEE at its vertices, so each scattering order is counted once. Near a
+      point light inside the medium the vertex estimate ``~ 1 / r^2`` at vertices of bounded
+      density has infinite variance (E[r^-4] over a ball diverges as 1 / r_min); on the
+      equiangular flight the 1 / r^2 cancels against the density, leaving ``~ 1 / b`` (b the
+      flight's closest approach), whose second moment diverges only logarithmically. Camera
+      and shadow transmittances are exact where the medium has closed-form optical depth,
+      else ratio-tracked. With a point light, each new direction at a vertex is drawn from
+      a one-sample mixture (balance heuristic) of the phase function and a lobe about the
+      direction to the first point light, uniform in the angle theta from it (density
+      ``1 / (2 pi^2 sin theta)`` per sr): the next flight's direct light ~ 1 / b = 1 / (r sin
+      theta) then has weight ~ 1 / r (r the vertex's distance from the light), whose second
+      moment over vertices of bounded density is finite. Unbiased like the vertex form; each
+      event costs one forced point (``profile_cells`` coefficient look-ups and a second
+      transmittance) more.
     """
 
     max_bounces: int = eqx.field(static=True)
@@ -76,10 +110,14 @@ class PathTracer(AbstractIntegrator):
     rr_depth: int = eqx.field(static=True)
     max_events: int = eqx.field(static=True)
     shadow_max_events: int = eqx.field(static=True)
+    nee: str = eqx.field(static=True)
+    profile_cells: int = eqx.field(static=True)
+    defensive: float = eqx.field(static=True)
     deterministic = False
 
     def __init__(self, max_bounces: int = 64, *, rr_depth: int = 5, max_events: int = 4096,
-                 shadow_max_events: int = 1024, min_order: int = 0):
+                 shadow_max_events: int = 1024, min_order: int = 0, nee: str = "vertex",
+                 profile_cells: int = 32, defensive: float = 0.1):
         for name, v in (("max_bounces", max_bounces), ("rr_depth", rr_depth),
                         ("max_events", max_events), ("shadow_max_events", shadow_max_events)):
             if not isinstance(v, (int, np.integer)) or v < 1:
@@ -87,6 +125,14 @@ class PathTracer(AbstractIntegrator):
         if not isinstance(min_order, (int, np.integer)) or not 0 <= min_order <= max_bounces:
             raise ValueError(f"PathTracer.min_order={min_order!r} must be an integer in "
                              f"[0, max_bounces={max_bounces}].")
+        if nee not in ("vertex", "segment"):
+            raise ValueError(f"PathTracer.nee={nee!r} is not allowed: 'vertex' (next-event "
+                             f"estimation at scattering vertices) or 'segment' (along each "
+                             f"flight, equiangular about a point light).")
+        _check_profile(type(self).__name__, profile_cells, defensive)
+        self.nee = nee
+        self.profile_cells = int(profile_cells)
+        self.defensive = float(defensive)
         self.min_order = int(min_order)
         self.max_bounces = int(max_bounces)
         self.rr_depth = int(rr_depth)
@@ -97,7 +143,90 @@ class PathTracer(AbstractIntegrator):
         if scene.medium is None and scene.surface is None:
             raise TypeError("PathTracer needs a medium or a surface in the scene.")
 
+    def _transmittance(self, scene, x, d, t, seed, max_events):
+        """T from x to x + t d: exact where the medium has closed-form optical depth (ratio
+        tracking under a tight majorant is a 0-or-1 estimate: a draft that tracked them had
+        1.8x the path tracer's error on the homogeneous cube), else ratio tracking."""
+        medium = scene.medium
+        if medium.has_exact_optical_depth:
+            a, b = medium.segment(x, d, jnp.minimum(t, _BIG))
+            return jnp.exp(-scene.spectrum(medium.optical_depth(x, d, a, b)))
+        s = track(medium, x, d, jnp.minimum(t, _BIG), None, mode="ratio",
+                  max_events=max_events, loop="while", seed=seed)
+        return scene.spectrum(s.w)
+
+    def _forced_point(self, scene, origin, direction, t0, t1, u_pick, u_t):
+        """One distance ``t`` in the medium segment ``[t0, t1]`` of the ray and its density
+        under the one-sample mixture described in :class:`SingleScatteringMC`. Returns (t,
+        pdf, ok): ``ok`` false where the segment is empty or the density is not positive."""
+        dtype = origin.dtype
+        medium = scene.medium
+        length = jnp.maximum(t1 - t0, 0.0)
+        inside = length > 0
+        len_safe = jnp.where(inside, length, 1.0)
+        # free flight in a coarse copy of the medium: sigma_t (max over wavelengths) at the
+        # midpoints of K equal cells, floored at ``defensive`` x their mean (a feature between
+        # the midpoints of an empty-looking cell keeps a positive density: unbiased), p ~
+        # sigma_hat T_hat
+        K = self.profile_cells
+        h = len_safe / K
+        mids = t0 + (jnp.arange(K, dtype=dtype) + 0.5) * h
+        sig = jax.lax.stop_gradient(jax.vmap(
+            lambda tt: jnp.max(scene.spectrum(medium.sigma_t(origin + tt * direction))))(mids))
+        sig = jnp.maximum(sig, self.defensive * jnp.mean(sig))
+        c = jnp.concatenate([jnp.zeros((1,), dtype), jnp.cumsum(sig * h)])
+        has = c[-1] > 0
+        a = -jnp.expm1(-jnp.where(has, c[-1], 1.0))  # 1 - exp(-tau_hat), exact as tau -> 0
+
+        def p_flight(t):
+            k = jnp.clip(jnp.floor((t - t0) / h), 0, K - 1).astype(jnp.int32)
+            pp = sig[k] * jnp.exp(-(c[k] + sig[k] * (t - t0 - k * h))) / a
+            return jnp.where(has, pp, 1.0 / len_safe)  # nothing seen: uniform
+
+        def draw_flight(u):
+            tau = -jnp.log1p(-u * a)
+            k = jnp.clip(jnp.searchsorted(c, tau, side="right") - 1, 0, K - 1)
+            t = t0 + k * h + (tau - c[k]) / jnp.where(sig[k] > 0, sig[k], 1.0)
+            return jnp.where(has, jnp.clip(t, t0, t1), t0 + u * length)
+
+        points = [li for li in scene.lights if isinstance(li, PointLight)]
+        if points:
+            tc, b, th0, th1 = equiangular_frame(origin, direction,
+                                                points[0].position.astype(dtype), t0,
+                                                jnp.minimum(t1, _BIG))
+            dth = jnp.where(th1 > th0, th1 - th0, 1.0)
+
+            def p_eq(t):
+                return b / (dth * (b * b + (t - tc) ** 2))
+
+            t_eq = tc + b * jnp.tan(th0 + u_t * (th1 - th0))
+            t = jnp.where(u_pick < 0.5, t_eq, draw_flight(u_t))
+            t = jnp.clip(t, t0, jnp.maximum(t1, t0))
+            pdf = 0.5 * (p_eq(t) + p_flight(t))
+        else:
+            t = draw_flight(u_t)
+            pdf = p_flight(t)
+        return t, pdf, inside & (pdf > 0) & jnp.isfinite(pdf)
+
+    def _segment_direct(self, scene, origin, direction, t0, t1, seed):
+        """The delta lights' singly scattered light along one flight (``nee = "segment"``):
+        ``T(t0, t) sigma_s(x) sum_l p L_l T_l / p(t)`` at one forced point."""
+        dtype = origin.dtype
+        t, pdf, ok = self._forced_point(scene, origin, direction, t0, t1,
+                                        uniform(seed, 0, dtype), uniform(seed, 1, dtype))
+        x = origin + t * direction
+        T = self._transmittance(scene, origin, direction, t, _pcg(seed ^ jnp.uint32(0x68E31DA4)),
+                                self.max_events)
+        ss = scene.spectrum(scene.medium.sigma_s(x))
+        src = self._nee_medium(scene, x, direction, ss, _pcg(seed ^ jnp.uint32(7)))
+        return jnp.where(ok, T * src / jnp.where(ok, pdf, 1.0), 0.0)
+
     def _shadow(self, scene, x, wi, dist, seed):
+        if self.nee == "segment":
+            T = self._transmittance(scene, x, wi, dist, seed, self.shadow_max_events)
+            if scene.surface is not None:
+                T = jnp.where(surface_visible(scene, x, wi, dist), T, 0.0)
+            return T
         n = scene.n_wavelengths
         T = jnp.ones((n,), x.dtype)
         if scene.medium is not None:
@@ -185,10 +314,22 @@ class PathTracer(AbstractIntegrator):
             return s._replace(L=L, alive=alive, x=x, d=d, w=w, depth=depth,
                               new_segment=jnp.array(True))
 
+        seg_nee = (self.nee == "segment" and medium is not None and medium.scatters
+                   and bool(scene.delta_lights))
+        points = [li for li in scene.lights if isinstance(li, PointLight)]
+        # the star's lobe at vertices (``nee = "segment"`` with a point light: docstring)
+        guide = points[0].position.astype(dtype) if seg_nee and points else None
+
         def body(s: _P) -> _P:
             # (a select, not a cond: under vmap a cond runs both branches anyway)
-            s = jax.tree_util.tree_map(lambda a, b: jnp.where(s.new_segment, a, b),
+            was_new = s.new_segment
+            s = jax.tree_util.tree_map(lambda a, b: jnp.where(was_new, a, b),
                                        start_segment(s), s)
+            if seg_nee:  # this flight's direct light: scattering order depth + 1
+                Ld = self._segment_direct(scene, s.x, s.d, s.t, s.t_end,
+                                          _pcg(seed ^ jnp.uint32(0x2545F491) ^ s.i))
+                s = s._replace(L=s.L + jnp.where(was_new & (s.depth + 1 >= self.min_order),
+                                                 s.w * Ld, 0.0))
             has_mu = s.mu > 0
             dt = -jnp.log(u(s, 0)) / jnp.where(has_mu, s.mu, 1.0)
             t_c = jnp.where(has_mu, s.t + dt, jnp.inf)
@@ -222,9 +363,26 @@ class PathTracer(AbstractIntegrator):
                 # real scattering: NEE, then a new direction
                 depth = s.depth + 1
                 Lnee = (self._nee_medium(scene, xc, s.d, w_s, _pcg(seed ^ s.i))
-                        if medium.scatters else jnp.zeros((n,), dtype))
+                        if medium.scatters and not seg_nee else jnp.zeros((n,), dtype))
                 ph = medium.phase_at(xc) if medium.scatters else None
-                if ph is not None:
+                if ph is not None and guide is not None:
+                    # one-sample mixture of the phase function and the star's lobe
+                    to_l = guide - xc
+                    axis = to_l / jnp.maximum(jnp.linalg.norm(to_l), 1e-30)
+                    use_ph = u(s, 7) < 0.5
+                    c_ph = ph.sample_cos_theta(u(s, 2))
+                    c_g = jnp.cos(jnp.pi * u(s, 2))
+                    new_d = direction_from_cos(jnp.where(use_ph, s.d, axis),
+                                               jnp.where(use_ph, c_ph, c_g),
+                                               2 * jnp.pi * u(s, 3))
+                    mu_cos = jnp.clip(jnp.dot(new_d, s.d), -1.0, 1.0)
+                    # |d x axis|: sin theta to the last bit near theta = 0, where the
+                    # weight ~ sin theta must cancel the next flight's 1 / b = 1 / (r sin theta)
+                    sin_g = jnp.linalg.norm(jnp.cross(new_d, axis))
+                    p_g = 1.0 / (2 * jnp.pi**2 * jnp.maximum(sin_g, 1e-30))
+                    pdf = 0.5 * ph.pdf(mu_cos) + 0.5 * p_g
+                    w_new = w_s * scene.spectrum(jnp.asarray(ph.eval(mu_cos))) / pdf
+                elif ph is not None:
                     mu_cos = ph.sample_cos_theta(u(s, 2))
                     new_d = direction_from_cos(s.d, mu_cos, 2 * jnp.pi * u(s, 3))
                     ratio = scene.spectrum(jnp.asarray(ph.eval(mu_cos))) / ph.pdf(mu_cos)
@@ -286,41 +444,15 @@ class SingleScatteringMC(PathTracer):
     optical depth, transmittances are exact instead of tracked.
     """
 
-    profile_cells: int = eqx.field(static=True)
-    defensive: float = eqx.field(static=True)
-
     def __init__(self, *, max_events: int = 4096, shadow_max_events: int = 1024,
                  profile_cells: int = 32, defensive: float = 0.1):
         super().__init__(1, rr_depth=10**6, max_events=max_events,
-                         shadow_max_events=shadow_max_events)
-        if isinstance(profile_cells, bool) or not isinstance(profile_cells, (int, np.integer)) \
-                or profile_cells < 1:
-            raise ValueError(f"SingleScatteringMC.profile_cells={profile_cells!r} must be an "
-                             "integer >= 1.")
-        if isinstance(defensive, bool) or not isinstance(defensive, (int, float)) or not (
-                0.0 < defensive <= 1.0):
-            raise ValueError(f"SingleScatteringMC.defensive={defensive!r} must be a number in "
-                             "(0, 1]: the floor of the coarse profile, as a share of its mean, "
-                             "that keeps the estimator unbiased where the profile misses the "
-                             "medium.")
-        self.profile_cells = int(profile_cells)
-        self.defensive = float(defensive)
+                         shadow_max_events=shadow_max_events, profile_cells=profile_cells,
+                         defensive=defensive)
 
     def check(self, scene):
         if scene.medium is None:
             raise TypeError("SingleScatteringMC needs a medium in the scene.")
-
-    def _transmittance(self, scene, x, d, t, seed, max_events):
-        """T from x to x + t d: exact where the medium has closed-form optical depth (ratio
-        tracking under a tight majorant is a 0-or-1 estimate: a draft that tracked them had
-        1.8x the path tracer's error on the homogeneous cube), else ratio tracking."""
-        medium = scene.medium
-        if medium.has_exact_optical_depth:
-            a, b = medium.segment(x, d, jnp.minimum(t, _BIG))
-            return jnp.exp(-scene.spectrum(medium.optical_depth(x, d, a, b)))
-        s = track(medium, x, d, jnp.minimum(t, _BIG), None, mode="ratio",
-                  max_events=max_events, loop="while", seed=seed)
-        return scene.spectrum(s.w)
 
     def _shadow(self, scene, x, wi, dist, seed):
         T = self._transmittance(scene, x, wi, dist, seed, self.shadow_max_events)
@@ -334,52 +466,9 @@ class SingleScatteringMC(PathTracer):
         seed = seed_from_key(key)
         t_surf = surface_distance(scene, origin, direction)
         t0, t1 = medium.segment(origin, direction, jnp.minimum(t_surf, _BIG))
-        length = jnp.maximum(t1 - t0, 0.0)
-        inside = length > 0
-        len_safe = jnp.where(inside, length, 1.0)
-        u_pick, u_t = uniform(seed, 0, dtype), uniform(seed, 1, dtype)
-        # free flight in a coarse copy of the medium: sigma_t (max over wavelengths) at the
-        # midpoints of K equal cells, floored at ``defensive`` x their mean (a feature between
-        # the midpoints of an empty-looking cell keeps a positive density: unbiased), p ~
-        # sigma_hat T_hat
-        K = self.profile_cells
-        h = len_safe / K
-        mids = t0 + (jnp.arange(K, dtype=dtype) + 0.5) * h
-        sig = jax.lax.stop_gradient(jax.vmap(
-            lambda tt: jnp.max(scene.spectrum(medium.sigma_t(origin + tt * direction))))(mids))
-        sig = jnp.maximum(sig, self.defensive * jnp.mean(sig))
-        c = jnp.concatenate([jnp.zeros((1,), dtype), jnp.cumsum(sig * h)])
-        has = c[-1] > 0
-        a = -jnp.expm1(-jnp.where(has, c[-1], 1.0))  # 1 - exp(-tau_hat), exact as tau -> 0
-
-        def p_flight(t):
-            k = jnp.clip(jnp.floor((t - t0) / h), 0, K - 1).astype(jnp.int32)
-            pp = sig[k] * jnp.exp(-(c[k] + sig[k] * (t - t0 - k * h))) / a
-            return jnp.where(has, pp, 1.0 / len_safe)  # nothing seen: uniform
-
-        def draw_flight(u):
-            tau = -jnp.log1p(-u * a)
-            k = jnp.clip(jnp.searchsorted(c, tau, side="right") - 1, 0, K - 1)
-            t = t0 + k * h + (tau - c[k]) / jnp.where(sig[k] > 0, sig[k], 1.0)
-            return jnp.where(has, jnp.clip(t, t0, t1), t0 + u * length)
-
-        points = [li for li in scene.lights if isinstance(li, PointLight)]
-        if points:
-            tc, b, th0, th1 = equiangular_frame(origin, direction,
-                                                points[0].position.astype(dtype), t0,
-                                                jnp.minimum(t1, _BIG))
-            dth = jnp.where(th1 > th0, th1 - th0, 1.0)
-
-            def p_eq(t):
-                return b / (dth * (b * b + (t - tc) ** 2))
-
-            t_eq = tc + b * jnp.tan(th0 + u_t * (th1 - th0))
-            t = jnp.where(u_pick < 0.5, t_eq, draw_flight(u_t))
-            t = jnp.clip(t, t0, jnp.maximum(t1, t0))
-            pdf = 0.5 * (p_eq(t) + p_flight(t))
-        else:
-            t = draw_flight(u_t)
-            pdf = p_flight(t)
+        inside = t1 > t0
+        t, pdf, ok = self._forced_point(scene, origin, direction, t0, t1,
+                                        uniform(seed, 0, dtype), uniform(seed, 1, dtype))
         x = origin + t * direction
         T = self._transmittance(scene, origin, direction, t, _pcg(seed ^ jnp.uint32(0x68E31DA4)),
                                 self.max_events)
@@ -389,7 +478,6 @@ class SingleScatteringMC(PathTracer):
             src = src + self._nee_medium(scene, x, direction, ss, _pcg(seed ^ jnp.uint32(7)))
         if medium.emits:
             src = src + scene.spectrum(medium.emission(x))
-        ok = inside & (pdf > 0) & jnp.isfinite(pdf)
         L = jnp.where(ok, T * src / jnp.where(ok, pdf, 1.0), 0.0)
         if scene.environment is not None or scene.surface is not None:
             T_end = jnp.where(inside, self._transmittance(

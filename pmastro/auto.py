@@ -350,6 +350,28 @@ def _single_point_light_inside(scene):
     return bool(np.all(p >= b[0]) and np.all(p <= b[1]))
 
 
+def _star_in_medium(scene):
+    """A point light where the medium has positive extinction: there the path tracer's
+    next-event estimate at vertices (~ 1 / r^2) has infinite variance, and it estimates along
+    flights instead (``PathTracer(nee="segment")``; measured on the homogeneous cube: orders
+    >= 2 at 0.15 of the image's noise against 0.42-0.54 at vertices, 1.9x the time). In a
+    cavity (nebula-shell: extinction at the star below ``render.EMPTY_AT_LIGHT`` x the largest
+    at 512 points of the bounds) no vertex comes near the star, and the vertex form is
+    cheaper (measured there before the star's lobe was added: 3.1x the time at 1.1x the
+    noise, 16 spp x 4 passes)."""
+    from .render import EMPTY_AT_LIGHT
+
+    m = scene.medium
+    pts = [li for li in scene.lights if isinstance(li, PointLight)]
+    if not pts or m.bounds is None or not np.all(np.isfinite(np.asarray(m.bounds))):
+        return False
+    b = np.asarray(m.bounds, float)
+    far = b[0] + np.random.default_rng(0).random((512, 3)) * (b[1] - b[0])
+    s_max = float(np.max(np.asarray(jax.vmap(m.sigma_t)(jnp.asarray(far)))))
+    return any(float(np.max(np.asarray(m.sigma_t(jnp.asarray(li.position, float))))) >
+               EMPTY_AT_LIGHT * s_max for li in pts)
+
+
 def _families(scene, camera, orders, tol, probe):
     m = scene.medium
     steps = [8, 16, 32, 64, 128, 256, 512, 1024, 2048, 4096]
@@ -402,9 +424,12 @@ def _families(scene, camera, orders, tol, probe):
     beam = _beam_family(scene, camera)
     if beam is not None:
         fams.append(beam)
+    nee = "segment" if _star_in_medium(scene) else "vertex"
     fams.append(_Family("path-tracing", {"spp": [16]},
-                        lambda s: (PathTracer(64), s["spp"]), deterministic=False,
-                        reason=why + ": unbiased Monte Carlo"))
+                        lambda s: (PathTracer(64, nee=nee), s["spp"]), deterministic=False,
+                        reason=why + ": unbiased Monte Carlo" + (
+                            ", NEE along flights (a point light inside the medium)"
+                            if nee == "segment" else "")))
     for f in fams:
         f.reason = f.reason or why
     return fams

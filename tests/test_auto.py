@@ -577,3 +577,14 @@ def test_reuse_keeps_the_estimates_of_settings_not_climbed_and_checks_them_at_th
             assert tuple(sorted(up.items())) in pilot.seen
         out[reuse] = len(set(pilot.seen))
     assert out[True] < out[False], out
+
+
+def test_the_path_tracer_estimates_along_flights_for_a_star_inside_the_medium():
+    # a star inside gas: NEE along flights (the vertices' 1/r^2 has infinite variance); in
+    # nebula-shell's cavity the vertex form
+    probe = {"albedo_max": 0.8, "tau_max": 3.0, "focus": True}
+    for scene, want in ((_shell_grid()[0], "vertex"), (_homog()[0], "segment")):
+        fams = auto._families(scene, None, "all", 1e-2, probe)
+        (pt,) = [f for f in fams if f.name == "path-tracing"]
+        integ, _ = pt.make({k: v[0] for k, v in pt.dims.items()})
+        assert integ.nee == want

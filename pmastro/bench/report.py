@@ -9,8 +9,12 @@ references are compared after 4 x 4 binning):
   centre), single scattering. Reference: our closed-form single scattering (equiangular, 1536
   nodes, 40 x 40 sub-pixel rays), checked against the independent 1-D quadrature
   ``analytic_homog_single.npy`` (shared/reference/mitsuba).
-- ``homog-multi``: same cube, all orders. Reference: path tracing, 4096 spp (its noise is
-  removed in quadrature and printed), cross-checked with Mitsuba's ``ref_homog_multi``.
+- ``homog-multi``: same cube, all orders. Reference: homog-single's reference for the single
+  scattering plus orders >= 2 by path tracing with next-event estimation along the flights
+  (``PathTracer(nee="segment", min_order=2)``, 16384 spp; its noise is removed in quadrature
+  and printed), cross-checked with Mitsuba's ``ref_homog_multi`` and the former reference (all
+  orders by the vertex form, 4096 spp, noise 0.12: near a star inside the medium its 1/r^2 at
+  the vertices has infinite variance).
 - ``shell-single``: nebula-shell (HG g = 0.6) single scattering. Reference: our converged
   deterministic image, checked against Mitsuba's ``ref_shell_single``.
 - ``shell-iso-multi``: nebula-shell with isotropic scattering, all orders. Reference: path
@@ -155,14 +159,19 @@ def _homog_single_reference(cam):
     return {"mean": img}
 
 
-def _pt_reference(scene, cam, spp, passes, seed):
+def _split_reference(scene, cam, single, spp, passes, seed):
+    """Orders >= 2 by path tracing along flights, added to a single-scattering image
+    ``single``: the pixels next to a star, where the single scattering's 1/b makes every Monte
+    Carlo estimate heavy-tailed, come from the deterministic image, and the orders above from
+    an estimator whose tail near the star is 1/b, not 1/r^2 (``PathTracer``, ``nee``)."""
     from ..integrators import PathTracer
     from ..render import render
 
-    a = np.stack([render(scene, cam, PathTracer(64), spp=spp, key=jax.random.key(seed + p))
-                  for p in range(passes)])
-    return {"mean": a.mean(0), "stderr": a.std(0, ddof=1) / np.sqrt(passes),
-            "spp": np.array(spp * passes)}
+    integ = PathTracer(64, nee="segment", min_order=2)
+    a = np.stack([render(scene, cam, integ, spp=spp, key=jax.random.key(seed + p))
+                  for p in range(passes)]).astype(np.float64)
+    return {"mean": single + a.mean(0), "stderr": a.std(0, ddof=1) / np.sqrt(passes),
+            "multiple": a.mean(0), "spp": np.array(spp * passes)}
 
 
 BOUND = "its own error, estimated (first order in the sub-pixel rays per side)"
@@ -205,13 +214,21 @@ def references():
                             "sub-pixel rays graded toward the star (160^2 near it, 40^2 "
                             "elsewhere)", 0.0, checks)
     # homog-multi
-    r = _cached("homog_multi_32", lambda: _pt_reference(homog_scene(), cam, 256, 16, 7000))
+    single = r["mean"]
+    r = _cached("homog_multi_32_split", lambda: _split_reference(homog_scene(), cam, single,
+                                                                 256, 64, 7100))
+    noise = float(np.linalg.norm(r["stderr"]) / np.linalg.norm(r["mean"]))
     checks = {}
     if (mit / "ref_homog_multi.npy").exists():
         checks["vs Mitsuba ref_homog_multi (binned; its noise 16 %/4)"] = rel_l2(
             _bin(np.load(mit / "ref_homog_multi.npy"), 4), r["mean"][..., 0])
-    refs["homog-multi"] = (r["mean"], f"path tracing, {int(r['spp'])} spp",
-                           float(np.linalg.norm(r["stderr"]) / np.linalg.norm(r["mean"])), checks)
+    old = ROOT / "benchmarks" / "refs" / "homog_multi_32.npz"
+    if old.exists():
+        with np.load(old) as z:
+            checks["vs the former reference (vertex NEE, 4096 spp, its noise 0.12)"] = rel_l2(
+                z["mean"], r["mean"])
+    refs["homog-multi"] = (r["mean"], f"homog-single's reference + orders >= 2 by path tracing "
+                           f"with NEE along flights, {int(r['spp'])} spp", noise, checks)
     # shell-single
     r = _cached("shell_single_32_v2", lambda: {"mean": render(
         shell_scene(0.6), cam, SingleScattering(1536, light_cache=224, shadow=RayMarching(256)),
@@ -282,6 +299,10 @@ def _image_methods(name, quick):
         return rows
     for spp in (16, 64, 256)[: 2 if quick else None]:
         rows.append(("path tracing", f"{spp} spp", PathTracer(64), spp))
+    if name == "homog-multi":  # the star inside the medium (in nebula-shell: a cavity)
+        for spp in (16, 64, 256)[: 2 if quick else None]:
+            rows.append(("path tracing (NEE along flights)", f"{spp} spp",
+                         PathTracer(64, nee="segment"), spp))
     try:
         from ..integrators._radiosity import VolumetricRadiosity
     except ImportError:

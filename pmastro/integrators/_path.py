@@ -100,9 +100,14 @@ class PathTracer(AbstractIntegrator):
       direction to the first point light, uniform in the angle theta from it (density
       ``1 / (2 pi^2 sin theta)`` per sr): the next flight's direct light ~ 1 / b = 1 / (r sin
       theta) then has weight ~ 1 / r (r the vertex's distance from the light), whose second
-      moment over vertices of bounded density is finite. Unbiased like the vertex form; each
-      event costs one forced point (``profile_cells`` coefficient look-ups and a second
-      transmittance) more.
+      moment over vertices of bounded density is finite (the second order; the vertices that
+      follow a flight drawn toward the star crowd about it with density ~ 1 / r, which leaves
+      the higher orders a logarithmic divergence). Unbiased like the vertex form; each event
+      costs one forced point (``profile_cells`` coefficient look-ups and a second
+      transmittance) more. Measured on the homogeneous cube with its star at the centre
+      (``pmastro bench report``, benchmarks/RESULTS_report.md): 0.14 relative L2 at 256 spp
+      in 4.5 s against 0.37 in 1.1 s for the vertex form; in nebula-shell, whose star sits in
+      an empty cavity, the vertex form is the cheaper (``pmastro.auto`` picks by that).
     """
 
     max_bounces: int = eqx.field(static=True)

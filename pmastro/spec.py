@@ -47,6 +47,8 @@ Format (every key is checked; unknown keys are errors)::
     light_cache = "auto"              # shadow-transmittance volume: "auto" (64^3 for
                                       # heterogeneous non-atmospheric media), N, or "none"
     max_bounces = 64                  # path tracing
+    nee = "vertex"                    # path tracing: | "segment" (along flights: a star
+                                      # inside the gas; PathTracer's docstring)
     passes = 1                        # progressive passes (Monte Carlo)
 
 Errors name the file, the key and the problem (:class:`SpecError`, a ValueError).
@@ -366,10 +368,12 @@ def _integrator(ctx, spec):
     d = _take(ctx, spec, where, {"method": False, "spp": False, "seed": False, "steps": False,
                                  "shadow_steps": False, "sampling": False, "light_cache": False,
                                  "max_bounces": False, "passes": False, "shadow": False,
-                                 "tolerance": False, "orders": False})
+                                 "tolerance": False, "orders": False, "nee": False})
     method = d.get("method", "single-scattering")
     if method not in METHODS:
         raise ctx.err(f"{where}.method", f"unknown method {method!r}; allowed: {list(METHODS)}")
+    if "nee" in d and method != "path-tracing":
+        raise ctx.err(f"{where}.nee", "is only used with method = \"path-tracing\"")
     auto_keys = [k for k in ("tolerance", "orders") if k in d]
     if method != "auto" and auto_keys:
         raise ctx.err(f"{where}.{auto_keys[0]}", "is only used with method = \"auto\"")
@@ -408,8 +412,9 @@ def _integrator(ctx, spec):
     elif method == "emission-absorption":
         integ = EmissionAbsorption(steps)
     elif method == "path-tracing":
-        integ = _build(ctx, where, PathTracer,
-                       _integer(ctx, f"{where}.max_bounces", d.get("max_bounces", 64)))
+        integ = _build(ctx, f"{where}.nee" if "nee" in d else where, PathTracer,
+                       _integer(ctx, f"{where}.max_bounces", d.get("max_bounces", 64)),
+                       nee=d.get("nee", "vertex"))
     else:
         integ = SingleScatteringMC()
     spp = _integer(ctx, f"{where}.spp", d.get("spp", 16))

@@ -80,6 +80,10 @@ BAD = [
      r"render\.spp: 0 must be an integer >= 1"),
     ("[[media]]\ntype='homogeneous'\nsigma_t=1.0\n[camera]\ntype='perspective'\norigin=[0,0,4]\n"
      "target=[0,0,0]\n[render]\nmethod='single-scattering'\n", r"render\.method: SingleScattering"),
+    (CAM + "[render]\nmethod='path-tracing'\nnee='edge'\n",
+     r"render\.nee: PathTracer\.nee='edge' is not allowed"),
+    (CAM + "[render]\nnee='segment'\n",
+     r"render\.nee: is only used with method = \"path-tracing\""),
     ("this is = not toml [", r"not valid TOML"),
     ("[render]\nspp=1\n", r"camera: missing"),
 ]
@@ -162,3 +166,9 @@ def test_render_kill_and_resume_equals_uninterrupted(tmp_path):
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     np.testing.assert_array_equal(np.load(part), np.load(full))
+
+
+def test_path_tracing_spec_takes_nee(tmp_path):
+    f = tmp_path / "s.toml"
+    f.write_text(MINI.replace("spp = 1\nsteps = 16", 'method = "path-tracing"\nnee = "segment"'))
+    assert spec.load(f).integrator.nee == "segment"

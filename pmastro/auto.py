@@ -353,8 +353,10 @@ def _single_point_light_inside(scene):
 def _star_in_medium(scene):
     """A point light where the medium has positive extinction: there the path tracer's
     next-event estimate at vertices (~ 1 / r^2) has infinite variance, and it estimates along
-    flights instead (``PathTracer(nee="segment")``; measured on the homogeneous cube: orders
-    >= 2 at 0.15 of the image's noise against 0.42-0.54 at vertices, 1.9x the time). In a
+    flights instead (``PathTracer(nee="segment")``; measured on the homogeneous cube, all
+    orders at 256 spp: 0.14 relative L2 in 4.5 s against 0.37 in 1.1 s,
+    benchmarks/RESULTS_report.md; orders >= 2: noise 0.15 against 0.42-0.54,
+    benchmarks/scripts/pt_nee_noise.py). In a
     cavity (nebula-shell: extinction at the star below ``render.EMPTY_AT_LIGHT`` x the largest
     at 512 points of the bounds) no vertex comes near the star, and the vertex form is
     cheaper (measured there before the star's lobe was added: 3.1x the time at 1.1x the

@@ -163,7 +163,8 @@ def _split_reference(scene, cam, single, spp, passes, seed):
     """Orders >= 2 by path tracing along flights, added to a single-scattering image
     ``single``: the pixels next to a star, where the single scattering's 1/b makes every Monte
     Carlo estimate heavy-tailed, come from the deterministic image, and the orders above from
-    an estimator whose tail near the star is 1/b, not 1/r^2 (``PathTracer``, ``nee``)."""
+    an estimator whose weight near the star is ~1/r, not the vertices' 1/r^2 (``PathTracer``,
+    ``nee``)."""
     from ..integrators import PathTracer
     from ..render import render
 

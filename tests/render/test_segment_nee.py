@@ -10,35 +10,22 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from conftest import X64  # noqa: E402
+from one_ray import O
+from one_ray import deterministic as _deterministic
+from one_ray import samples as _samples
 
 from pmastro import media, phase
-from pmastro.integrators import PathTracer, SingleScattering
+from pmastro.integrators import PathTracer
 from pmastro.lights import DirectionalLight, PointLight
 from pmastro.scene import Scene
 
 ROOT = Path(__file__).parents[2]
 BOX = [[-1.0] * 3, [1.0] * 3]
-O = np.array([0.05, 0.02, 4.0])
-D = np.array([0.01, -0.02, -1.0]) / np.linalg.norm([0.01, -0.02, -1.0])
 # a ray passing 0.03 from a star at the centre
 D_NEAR = np.array([-0.02, -0.005, -4.0]) / np.linalg.norm([-0.02, -0.005, -4.0])
 LIGHTS = {"point-centre": PointLight([0, 0, 0.0], 10.0),
           "point-outside": PointLight([0.3, -0.2, 1.6], 10.0),
           "directional": DirectionalLight([0.3, 0.5, 0.8], 1.0)}
-
-
-def _samples(scene, integ, n, seed=1, d=D):
-    dt = jnp.float64 if X64 else jnp.float32
-    o, d = jnp.asarray(O, dt), jnp.asarray(d, dt)
-    f = jax.jit(jax.vmap(lambda k: integ.radiance(scene, o, d, k, None)))
-    return np.asarray(f(jax.random.split(jax.random.key(seed), n)), np.float64)[:, 0]
-
-
-def _deterministic(scene, n=4096, d=D, **kw):
-    dt = jnp.float64 if X64 else jnp.float32
-    integ = SingleScattering(n, **kw)
-    return float(integ.radiance(scene, jnp.asarray(O, dt), jnp.asarray(d, dt), None,
-                                integ.prepare(scene))[0])
 
 
 def _homog(sigma_t, light, g=0.5):

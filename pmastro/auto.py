@@ -361,14 +361,13 @@ def _star_in_medium(scene):
     at 512 points of the bounds) no vertex comes near the star, and the vertex form is
     cheaper (measured there before the star's lobe was added: 3.1x the time at 1.1x the
     noise, 16 spp x 4 passes)."""
-    from .render import EMPTY_AT_LIGHT
+    from .render import EMPTY_AT_LIGHT, far_points
 
     m = scene.medium
     pts = [li for li in scene.lights if isinstance(li, PointLight)]
-    if not pts or m.bounds is None or not np.all(np.isfinite(np.asarray(m.bounds))):
+    far = far_points(m)
+    if not pts or far is None:
         return False
-    b = np.asarray(m.bounds, float)
-    far = b[0] + np.random.default_rng(0).random((512, 3)) * (b[1] - b[0])
     s_max = float(np.max(np.asarray(jax.vmap(m.sigma_t)(jnp.asarray(far)))))
     return any(float(np.max(np.asarray(m.sigma_t(jnp.asarray(li.position, float))))) >
                EMPTY_AT_LIGHT * s_max for li in pts)

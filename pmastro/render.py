@@ -61,18 +61,29 @@ def focus_of(scene, camera):
     return None
 
 
+def far_points(medium):
+    """512 fixed pseudo-random points in the medium's bounds, where coefficients are sampled
+    for the scale that "empty round a light" compares against (:data:`EMPTY_AT_LIGHT`), or
+    None where the bounds are missing or infinite."""
+    if medium.bounds is None:
+        return None
+    b = np.asarray(medium.bounds, float)
+    if not np.all(np.isfinite(b)):
+        return None
+    return b[0] + np.random.default_rng(0).random((512, 3)) * (b[1] - b[0])
+
+
 def _empty_round(scene, camera, pos, film):
     """Whether the medium has (next to) no scatterers within a pixel footprint of ``pos`` (the
     pixels graded toward a focus are those within one pixel of it)."""
     m = scene.medium
-    if m is None or not m.scatters or m.bounds is None:
+    if m is None or not m.scatters:
         return False
-    b = np.asarray(m.bounds, float)
-    if not np.all(np.isfinite(b)):
+    far = far_points(m)
+    if far is None:
         return False
     col = int(np.clip(np.floor(film[0]), 0, camera.width - 1))
     row = int(np.clip(np.floor(film[1]), 0, camera.height - 1))
-    far = b[0] + np.random.default_rng(0).random((512, 3)) * (b[1] - b[0])
     dtype = camera.origin.dtype
     s_near, s_far = (float(v) for v in _sigma_s_round(m, camera, jnp.asarray(pos, dtype), row,
                                                       col, jnp.asarray(far, dtype)))

@@ -213,25 +213,36 @@ class PathTracer(AbstractIntegrator):
             pdf = p_flight(t)
         return t, pdf, inside & (pdf > 0) & jnp.isfinite(pdf)
 
-    def _segment_direct(self, scene, origin, direction, t0, t1, seed):
-        """The delta lights' singly scattered light along one flight (``nee = "segment"``):
-        ``T(t0, t) sigma_s(x) sum_l p L_l T_l / p(t)`` at one forced point."""
+    def _forced_estimate(self, scene, origin, direction, t0, t1, seed, emission):
+        """At one forced point of the flight's medium segment ``[t0, t1]``: ``T(t0, t)
+        (sigma_s(x) sum_l p L_l T_l [+ emission(x)]) / p(t)``, the delta lights' singly
+        scattered light (and the emission where ``emission``)."""
         dtype = origin.dtype
+        medium = scene.medium
         t, pdf, ok = self._forced_point(scene, origin, direction, t0, t1,
                                         uniform(seed, 0, dtype), uniform(seed, 1, dtype))
         x = origin + t * direction
         T = self._transmittance(scene, origin, direction, t, _pcg(seed ^ jnp.uint32(0x68E31DA4)),
                                 self.max_events)
-        ss = scene.spectrum(scene.medium.sigma_s(x))
-        src = self._nee_medium(scene, x, direction, ss, _pcg(seed ^ jnp.uint32(7)))
+        src = jnp.zeros((scene.n_wavelengths,), dtype)
+        if medium.scatters and scene.delta_lights:
+            ss = scene.spectrum(medium.sigma_s(x))
+            src = src + self._nee_medium(scene, x, direction, ss, _pcg(seed ^ jnp.uint32(7)))
+        if emission:
+            src = src + scene.spectrum(medium.emission(x))
         return jnp.where(ok, T * src / jnp.where(ok, pdf, 1.0), 0.0)
+
+    def _shadow_exact(self, scene, x, wi, dist, seed):
+        """Shadow transmittance, exact where the optical depth is closed form (else ratio
+        tracking), and 0 behind the surface."""
+        T = self._transmittance(scene, x, wi, dist, seed, self.shadow_max_events)
+        if scene.surface is not None:
+            T = jnp.where(surface_visible(scene, x, wi, dist), T, 0.0)
+        return T
 
     def _shadow(self, scene, x, wi, dist, seed):
         if self.nee == "segment":
-            T = self._transmittance(scene, x, wi, dist, seed, self.shadow_max_events)
-            if scene.surface is not None:
-                T = jnp.where(surface_visible(scene, x, wi, dist), T, 0.0)
-            return T
+            return self._shadow_exact(scene, x, wi, dist, seed)
         n = scene.n_wavelengths
         T = jnp.ones((n,), x.dtype)
         if scene.medium is not None:
@@ -331,8 +342,8 @@ class PathTracer(AbstractIntegrator):
             s = jax.tree_util.tree_map(lambda a, b: jnp.where(was_new, a, b),
                                        start_segment(s), s)
             if seg_nee:  # this flight's direct light: scattering order depth + 1
-                Ld = self._segment_direct(scene, s.x, s.d, s.t, s.t_end,
-                                          _pcg(seed ^ jnp.uint32(0x2545F491) ^ s.i))
+                Ld = self._forced_estimate(scene, s.x, s.d, s.t, s.t_end,
+                                           _pcg(seed ^ jnp.uint32(0x2545F491) ^ s.i), False)
                 s = s._replace(L=s.L + jnp.where(was_new & (s.depth + 1 >= self.min_order),
                                                  s.w * Ld, 0.0))
             has_mu = s.mu > 0
@@ -460,30 +471,15 @@ class SingleScatteringMC(PathTracer):
             raise TypeError("SingleScatteringMC needs a medium in the scene.")
 
     def _shadow(self, scene, x, wi, dist, seed):
-        T = self._transmittance(scene, x, wi, dist, seed, self.shadow_max_events)
-        if scene.surface is not None:
-            T = jnp.where(surface_visible(scene, x, wi, dist), T, 0.0)
-        return T
+        return self._shadow_exact(scene, x, wi, dist, seed)
 
     def radiance(self, scene, origin, direction, key, prepared):
-        dtype = origin.dtype
         medium = scene.medium
         seed = seed_from_key(key)
         t_surf = surface_distance(scene, origin, direction)
         t0, t1 = medium.segment(origin, direction, jnp.minimum(t_surf, _BIG))
         inside = t1 > t0
-        t, pdf, ok = self._forced_point(scene, origin, direction, t0, t1,
-                                        uniform(seed, 0, dtype), uniform(seed, 1, dtype))
-        x = origin + t * direction
-        T = self._transmittance(scene, origin, direction, t, _pcg(seed ^ jnp.uint32(0x68E31DA4)),
-                                self.max_events)
-        src = jnp.zeros((scene.n_wavelengths,), dtype)
-        if medium.scatters and scene.delta_lights:
-            ss = scene.spectrum(medium.sigma_s(x))
-            src = src + self._nee_medium(scene, x, direction, ss, _pcg(seed ^ jnp.uint32(7)))
-        if medium.emits:
-            src = src + scene.spectrum(medium.emission(x))
-        L = jnp.where(ok, T * src / jnp.where(ok, pdf, 1.0), 0.0)
+        L = self._forced_estimate(scene, origin, direction, t0, t1, seed, medium.emits)
         if scene.environment is not None or scene.surface is not None:
             T_end = jnp.where(inside, self._transmittance(
                 scene, origin, direction, t1, _pcg(seed ^ jnp.uint32(0xB5297A4D)),
